@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -108,8 +109,7 @@ def check_signs(channel: str, b: float, gamma: float, gamma_robust: float) -> No
 
 
 # -- the regulator ---------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class RegulatorState:
+class RegulatorState(NamedTuple):
     """What a regulator carries from cycle to cycle.
 
     kp_hat, kd_hat: K̂P, K̂D; k_robust: K (Kθ or Kδ); x_prev, xdot_prev: X(k−1) for the

@@ -23,7 +23,6 @@ is the per-cycle law in plain arithmetic.  Equations: ``docs/filters.md``.
 from __future__ import annotations
 
 import cmath
-import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np

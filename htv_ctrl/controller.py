@@ -24,7 +24,7 @@ output did not reach the motors.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -41,8 +41,7 @@ from htv_ctrl.model import PlantChannel
 _NAN = math.nan
 
 
-@dataclass(frozen=True, slots=True)
-class Measurements:
+class Measurements(NamedTuple):
     """One cycle's converted sensor values (from the device adapters).
 
     ``theta_tilt`` tilt sensor pitch [rad] (+ forward); ``omega_gyro`` gyro pitch rate
@@ -59,8 +58,7 @@ class Measurements:
     pot_ok: bool = True
 
 
-@dataclass(frozen=True, slots=True)
-class TiltObserverState:
+class TiltObserverState(NamedTuple):
     """:class:`TiltObserver`'s estimate after a sample: pitch ``theta`` [rad], pitch rate
     ``omega`` [rad/s], the lean disturbance ``disturbance`` [rad/s²], and the torque
     Cθ [N·m] applied until the next sample (the prediction's input)."""
@@ -144,8 +142,7 @@ class TiltObserver:
         return th, om, d
 
 
-@dataclass(frozen=True, slots=True)
-class ControllerState:
+class ControllerState(NamedTuple):
     """Everything the cycle carries forward: filter states, both regulators' gains and
     previous samples, the wheel speed commands of (34)/(35) [rad/s], the axle
     acceleration they command [m/s²] (for the tilt sensor's compensation), and the
@@ -162,8 +159,7 @@ class ControllerState:
     observer: TiltObserverState
 
 
-@dataclass(frozen=True, slots=True)
-class CycleOutput:
+class CycleOutput(NamedTuple):
     """What Steps 1–4 computed: estimates, switching functions, torques [N·m], wheel
     speed commands [rad/s] and duties in [−1, 1]; plus the filter states to carry on.
     ``theta`` and ``omega`` are the main filter's, or the tilt observer's when the gyro
@@ -233,6 +229,9 @@ class Controller:
         self._pitch_difference = config.pitch.derivative == "difference"
         self._yaw_difference = config.yaw.derivative == "difference"
         d = config.drive
+        self._no_load_speed = d.no_load_speed
+        self._stall_torque = d.stall_torque
+        self._battery_nominal_v = d.nominal_voltage if d.battery_compensation else 0.0
         self._dt_over_2jl = self.period_s / (2.0 * d.inertia_left)
         self._dt_over_2jr = self.period_s / (2.0 * d.inertia_right)
         self._omega_max = config.limits.wheel_speed_max
@@ -252,10 +251,10 @@ class Controller:
         """Wheel speed command [rad/s] and wheel torque [N·m] → signed duty: ω/ω_nl +
         C/C_stall (the DC motor equation, see DriveConfig), scaled by V_nom/V_batt when
         battery compensation is on and the battery is measured, limited to ±duty_max."""
-        d = self.config.drive
-        duty = omega_cmd / d.no_load_speed + (torque / d.stall_torque if d.stall_torque else 0.0)
-        if d.battery_compensation and battery_v > 0.0:
-            duty *= d.nominal_voltage / battery_v
+        stall = self._stall_torque
+        duty = omega_cmd / self._no_load_speed + (torque / stall if stall else 0.0)
+        if self._battery_nominal_v and battery_v > 0.0:
+            duty *= self._battery_nominal_v / battery_v
         return max(-self._duty_max, min(self._duty_max, duty))
 
     def output(self, state: ControllerState, meas: Measurements, theta_ref: float = 0.0,

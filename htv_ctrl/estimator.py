@@ -15,16 +15,23 @@ Two estimators with one interface — ``initial_state(theta0)`` and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from htv_ctrl.errors import DeviceFault
-from htv_ctrl.filters import (DerivativeFilter, DerivativeState, FirstOrderLowPass, LowPassState, TiltGyroKalman,
-                              TiltGyroState)
+from htv_ctrl.filters import (
+    DerivativeFilter,
+    DerivativeState,
+    FirstOrderLowPass,
+    LowPassState,
+    TiltGyroEstimate,
+    TiltGyroKalman,
+    TiltGyroState,
+)
 
 _NAN = float("nan")
 
 
-@dataclass(frozen=True, slots=True)
-class PitchEstimate:
+class PitchEstimate(NamedTuple):
     """θ̂ [rad], ω̂ [rad/s], the gyro-bias estimate [rad/s] (0 for the first-order
     filters) and the NIS of the tilt update (NaN where there is none)."""
 
@@ -34,8 +41,7 @@ class PitchEstimate:
     nis: float
 
 
-@dataclass(frozen=True, slots=True)
-class FirstOrderState:
+class FirstOrderState(NamedTuple):
     """The two low-pass states and the tilt-derivative state of the degraded mode."""
 
     theta: LowPassState
@@ -92,7 +98,7 @@ class KalmanEstimator:
         return self.kalman.initial_state(theta0)
 
     def step(self, state: TiltGyroState, theta_tilt: float, omega_gyro: float, tilt_ok: bool = True,
-             gyro_ok: bool = True) -> tuple[TiltGyroState, PitchEstimate]:
-        """One predict/update cycle."""
-        new, est = self.kalman.step(state, omega_gyro, theta_tilt, gyro_ok, tilt_ok)
-        return new, PitchEstimate(est.theta, est.omega, est.bias, est.nis)
+             gyro_ok: bool = True) -> tuple[TiltGyroState, TiltGyroEstimate]:
+        """One predict/update cycle.  The filter's own estimate is the pitch estimate: it
+        has PitchEstimate's fields (θ̂, ω̂, b̂, NIS) and the innovation besides."""
+        return self.kalman.step(state, omega_gyro, theta_tilt, gyro_ok, tilt_ok)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from htv_ctrl.configio import bounds as _meta
 from htv_ctrl.configio import is_finite_number as _finite
@@ -59,8 +60,7 @@ def _check_rate(owner: str, rate_hz: float) -> None:
 # --------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class LowPassState:
+class LowPassState(NamedTuple):
     """State of :class:`FirstOrderLowPass`: previous input ``x_prev`` and output ``y_prev``
     (units of the filtered signal)."""
 
@@ -115,8 +115,7 @@ class FirstOrderLowPass:
 # --------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class DerivativeState:
+class DerivativeState(NamedTuple):
     """State of :class:`DerivativeFilter`: the previous sample ``x_prev`` and the
     low-pass state ``lowpass`` (``None`` when the derivative is unfiltered)."""
 
@@ -173,8 +172,7 @@ class DerivativeFilter:
 # --------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class TiltGyroState:
+class TiltGyroState(NamedTuple):
     """State of :class:`TiltGyroKalman`.
 
     ``theta`` pitch estimate θ̂ [rad]; ``bias`` gyro-bias estimate b̂ [rad/s]; ``p_tt``,
@@ -191,8 +189,7 @@ class TiltGyroState:
     tilt_rate: DerivativeState
 
 
-@dataclass(frozen=True, slots=True)
-class TiltGyroEstimate:
+class TiltGyroEstimate(NamedTuple):
     """Output of one :meth:`TiltGyroKalman.step`.
 
     ``theta`` θ̂ [rad]; ``omega`` ω̂ [rad/s] (ω_g − b̂, or the tilt derivative in tilt-only

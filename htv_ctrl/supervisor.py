@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from htv_ctrl.config import ControllerConfig, SupervisorConfig
 from htv_ctrl.controller import CycleOutput, Measurements
@@ -108,8 +108,7 @@ _IS_ENGAGED = tuple(m in ENGAGED for m in Mode)      # indexed by mode
 _NO_EVENTS: tuple = ()
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisorEvent:
+class SupervisorEvent(NamedTuple):
     """Something the rider or the log must know: ``level`` (:class:`Level`), ``name``
     (a fixed identifier, e.g. ``"fallen"``), ``message`` (one line for a person)."""
 
@@ -118,8 +117,7 @@ class SupervisorEvent:
     message: str
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisorInputs:
+class SupervisorInputs(NamedTuple):
     """One cycle's inputs: the adapters' ``measurements`` (flags, battery), the
     controller's ``cycle`` output, and ``samples_missed``, the sample periods that
     passed without a sample before this one (the ride loop counts them)."""
@@ -129,8 +127,7 @@ class SupervisorInputs:
     samples_missed: int = 0
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisorState:
+class SupervisorState(NamedTuple):
     """What the supervisor carries: ``mode`` and the cycles spent in it
     (``mode_cycles``); consecutive flagged cycles per sensor, the last gyro reading
     [rad/s] and the riding cycles it has been repeated, consecutive cycles of NIS above
@@ -158,8 +155,7 @@ class SupervisorState:
     steer: bool = True
 
 
-@dataclass(frozen=True, slots=True)
-class SupervisorDecision:
+class SupervisorDecision(NamedTuple):
     """One cycle's decision: the ``mode``; the duties [−1, 1] for the H-bridges (always
     finite) and ``brake``; ``engaged`` True when the duties are the controller's; the
     speed estimate v̂ and the current ``speed_limit`` [m/s]; ``theta_ref`` [rad] and

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from dataclasses import replace
 from typing import Protocol
 
 from htv_hw.hal import PwmCommand, Sample, Status
@@ -116,7 +115,7 @@ class McuEmulator:
         "corrupt"), drop it or send it damaged."""
         self._service()
         sample = self.vehicle.next_sample()
-        sample = replace(sample, status=sample.status | self._status())
+        sample = sample._replace(status=sample.status | self._status())
         fate = getattr(self.vehicle, "frame_fault", None)
         if fate == "corrupt":
             self.link.send_corrupted(sample)

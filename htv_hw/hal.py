@@ -16,6 +16,7 @@ import enum
 import importlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from htv_ctrl.errors import ConfigError
 
@@ -30,8 +31,7 @@ class Status(enum.IntFlag):
     BRAKE = 0x10             # the H-bridges are in brake (both low sides on)
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
+class Sample(NamedTuple):
     """One ADC frame from the microcontroller, exactly as received.
 
     ``t_ns`` microcontroller timestamp [ns]; ``seq`` frame sequence number (uint16,
@@ -48,8 +48,7 @@ class Sample:
     status: int
 
 
-@dataclass(frozen=True, slots=True)
-class PwmCommand:
+class PwmCommand(NamedTuple):
     """Signed duties for the left and right H-bridge, in [-1, 1].
 
     ``brake`` asks the bridge to short the motor (both low sides on) instead of letting

@@ -302,7 +302,7 @@ class ExcitedPipeline:
         cmd, limit = out.command, self._limit
         left = max(-limit, min(limit, cmd.duty_left + self._left[k]))
         right = max(-limit, min(limit, cmd.duty_right + self._right[k]))
-        return replace(out, command=replace(cmd, duty_left=left, duty_right=right))
+        return out._replace(command=cmd._replace(duty_left=left, duty_right=right))
 
     def advance(self, state: PipelineState, out: PipelineOutput) -> PipelineState:
         """The pipeline's Step 5."""

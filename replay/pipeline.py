@@ -16,20 +16,35 @@ Like the controller it is pure: :meth:`Pipeline.output` (Steps 1–4) and
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.controller import Controller, ControllerState, CycleOutput, Measurements
 from htv_ctrl.errors import DeviceFault
-from htv_ctrl.supervisor import Supervisor, SupervisorDecision, SupervisorInputs, SupervisorState
-from htv_hw.devices import Battery, BridgeOutput, BridgeState, DeviceSet, Gyro, HBridge, Pot, Reading, SensorFlag, Tilt
+from htv_ctrl.supervisor import (
+    Supervisor,
+    SupervisorDecision,
+    SupervisorInputs,
+    SupervisorState,
+)
+from htv_hw.devices import (
+    Battery,
+    BridgeOutput,
+    BridgeState,
+    DeviceSet,
+    Gyro,
+    HBridge,
+    Pot,
+    Reading,
+    SensorFlag,
+    Tilt,
+)
 from htv_hw.hal import PwmCommand, Sample
 
 _NOT_CONVERTIBLE = Reading(math.nan, int(SensorFlag.OUT_OF_RANGE))
 
 
-@dataclass(frozen=True, slots=True)
-class SensorReadings:
+class SensorReadings(NamedTuple):
     """The four converted channels of one sample, with their flags."""
 
     gyro: Reading
@@ -38,8 +53,7 @@ class SensorReadings:
     battery: Reading
 
 
-@dataclass(frozen=True, slots=True)
-class PipelineState:
+class PipelineState(NamedTuple):
     """The controller's state, the supervisor's and the H-bridges' (the slew limit's memory)."""
 
     controller: ControllerState
@@ -47,8 +61,7 @@ class PipelineState:
     bridge: BridgeState
 
 
-@dataclass(frozen=True, slots=True)
-class PipelineOutput:
+class PipelineOutput(NamedTuple):
     """One cycle's products: the readings, the measurements (as the adapters flagged
     them), the controller's output, the supervisor's decision (mode, events) and next
     state, the shaped bridge output and the command that goes to the HAL."""

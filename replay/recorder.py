@@ -44,9 +44,8 @@ import struct
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 from replay import logformat as lf
@@ -75,8 +74,7 @@ _F_SETPIPE_SZ = getattr(fcntl, "F_SETPIPE_SZ", None)
 _F_GETPIPE_SZ = getattr(fcntl, "F_GETPIPE_SZ", None)
 
 
-@dataclass(frozen=True, slots=True)
-class CycleTiming:
+class CycleTiming(NamedTuple):
     """Host-clock timing of one control cycle (``time.perf_counter_ns`` or
     ``time.monotonic_ns``; the ride loop's choice, the same clock for all three).
 

@@ -25,6 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     loop.add_argument("--rate", type=float, default=1000.0, help="loop rate in Hz (default 1000)")
     loop.add_argument("--cycles", type=int, default=20000, help="cycles to run (default 20000)")
     loop.add_argument("--out", metavar="RIDE.mcap", help="keep the log here (default: a temporary file)")
+    loop.add_argument("--wait", choices=("spin", "sleep"), default="spin",
+                      help="how the loop waits for its next sample: spin (busy-wait, a core of its own; "
+                           "default) or sleep")
     loop.add_argument("--json", action="store_true")
 
 
@@ -48,7 +51,7 @@ def run_loop(args: argparse.Namespace) -> int:
     pipeline = Pipeline(config)
     with tempfile.TemporaryDirectory() as tmp:
         path = args.out or os.path.join(tmp, "bench.mcap")
-        with open_hal("sim:stand", rate_hz=config.rate_hz, paced=True) as hal:
+        with open_hal("sim:stand", rate_hz=config.rate_hz, paced=True, wait=args.wait) as hal:
             recorder = Recorder(path, {"config": config, "devices": pipeline.devices,
                                        "scenario": {"backend": "sim", "bench": "loop"}}, force=bool(args.out))
             try:
@@ -56,7 +59,8 @@ def run_loop(args: argparse.Namespace) -> int:
             finally:
                 recorder.close()
         size = os.path.getsize(path)
-    result = {"rate_hz": config.rate_hz, "cycles": summary["cycles"], "deadline_us": summary["deadline_us"],
+    result = {"rate_hz": config.rate_hz, "wait": args.wait, "cycles": summary["cycles"],
+              "deadline_us": summary["deadline_us"],
               "latency_us": summary["latency_us"], "recorder_us": summary["recorder_us"],
               "overruns": summary["overruns"], "drops": summary["drops"], "log_errors": summary["log_errors"],
               "log_bytes": size, "log_bytes_per_minute": size / (summary["cycles"] / config.rate_hz) * 60.0}
@@ -64,7 +68,8 @@ def run_loop(args: argparse.Namespace) -> int:
         print(json.dumps(result))
     else:
         lat = result["latency_us"]
-        print(f"{result['cycles']} cycles at {result['rate_hz']:.0f} Hz, deadline {result['deadline_us']:.0f} us")
+        print(f"{result['cycles']} cycles at {result['rate_hz']:.0f} Hz ({args.wait} between samples), "
+              f"deadline {result['deadline_us']:.0f} us")
         print(f"latency sample -> PWM: p50 {lat['p50']:.1f} us, p99 {lat['p99']:.1f} us, "
               f"p99.9 {lat['p999']:.1f} us, max {lat['max']:.1f} us")
         print(f"recorder on the control thread: mean {result['recorder_us']['mean']:.1f} us, "

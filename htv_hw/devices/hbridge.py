@@ -17,7 +17,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 from htv_ctrl import configio
 from htv_ctrl.errors import ConfigError
@@ -65,16 +65,14 @@ class HBridgeParams:
         configio.require_increasing(self, path, ("dead_band", "max_duty"))
 
 
-@dataclass(frozen=True, slots=True)
-class BridgeState:
+class BridgeState(NamedTuple):
     """The duties [1] given to the bridges last cycle (the slew limit's memory)."""
 
     duty_left: float = 0.0
     duty_right: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class BridgeOutput:
+class BridgeOutput(NamedTuple):
     """The duties [1] for this cycle, the brake, and a :class:`DriveFlag` bit set per
     bridge."""
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from htv_ctrl.errors import DeviceFault
 from htv_hw.devices.adc import AdcParams
@@ -32,8 +32,7 @@ _OUT_OF_RANGE = int(SensorFlag.OUT_OF_RANGE)
 _SATURATED = int(SensorFlag.SATURATED)
 
 
-@dataclass(frozen=True, slots=True)
-class Reading:
+class Reading(NamedTuple):
     """One converted sample: ``value`` in the sensor's SI unit (rad/s, rad, V) and
     ``flags``, a :class:`SensorFlag` bit set (0: plausible).  ``value`` is NaN exactly
     when no physical value exists (tilt beyond the asin domain, channel not measured);

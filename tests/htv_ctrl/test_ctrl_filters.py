@@ -372,10 +372,10 @@ def test_kalman_works_on_candidate_arrays_bit_identically():
     flags = rng.random(400) > 0.1
     theta0 = np.array([0.01, -0.02])
     start = kf.initial_state(0.0)
-    state = dataclasses.replace(start, theta=theta0.copy(), bias=np.zeros(2),
-                                p_tt=np.full(2, start.p_tt), p_tb=np.zeros(2),
-                                p_bb=np.full(2, start.p_bb),
-                                tilt_rate=kf.tilt_rate.initial_state(theta0.copy()))
+    state = start._replace(theta=theta0.copy(), bias=np.zeros(2),
+                           p_tt=np.full(2, start.p_tt), p_tb=np.zeros(2),
+                           p_bb=np.full(2, start.p_bb),
+                           tilt_rate=kf.tilt_rate.initial_state(theta0.copy()))
     thetas = []
     for k in range(400):
         state, est = kf.step(state, gyro[k], tilt[k], tilt_valid=bool(flags[k]))

@@ -1,7 +1,6 @@
 """The safety supervisor, pure: modes, thresholds, events, determinism; and the controller
 inputs it drives (θ_ref, steering, disengaged cycles, the tilt observer)."""
 
-import dataclasses
 import math
 
 import numpy as np
@@ -30,8 +29,8 @@ def cycles(seconds):
 def cycle(theta=0.0, omega=0.0, nis=0.0, speed=0.0, duty=0.1, finite=True):
     """A controller output with the given estimates, NIS, speed [m/s] and duties."""
     wheel = speed / CFG.drive.wheel_radius
-    return dataclasses.replace(BASE, theta=theta, omega=omega, nis=nis, omega_left=wheel, omega_right=wheel,
-                               duty_left=duty, duty_right=duty, finite=finite)
+    return BASE._replace(theta=theta, omega=omega, nis=nis, omega_left=wheel, omega_right=wheel,
+                         duty_left=duty, duty_right=duty, finite=finite)
 
 
 class Run:
@@ -325,7 +324,7 @@ def test_theta_ref_shifts_the_regulated_pitch_and_steer_off_holds_yaw():
     held = CTRL.output(state, meas, steer=False)
     assert held.c_delta == 0.0 and held.c_left == held.c_right and not held.steering
     assert CTRL.advance(state, held).yaw == state.yaw          # no yaw adaptation without steering
-    assert CTRL.output(state, dataclasses.replace(meas, pot_ok=False)).c_delta == 0.0
+    assert CTRL.output(state, meas._replace(pot_ok=False)).c_delta == 0.0
 
 
 def test_a_disengaged_cycle_adapts_nothing_and_puts_the_wheel_commands_at_rest():
@@ -371,7 +370,7 @@ def test_the_tilt_observer_tracks_pitch_rate_and_lean_from_the_accelerometer_alo
         axle_acc = a23 * (theta + lean) + b2 * torque
         reading = math.sin(theta) - (axle_acc + h * (a43 * (theta + lean) + b4 * torque)) / G
         est = obs.estimate(state, math.asin(reading) + rng.normal(0, 1e-3), True)
-        state = dataclasses.replace(state, theta=est[0], omega=est[1], disturbance=est[2], torque=torque)
+        state = state._replace(theta=est[0], omega=est[1], disturbance=est[2], torque=torque)
         if k * T > 2.0:
             errors.append((est[0] - theta, est[1] - omega, est[2] - a43 * lean))
     err = np.abs(np.array(errors)).max(axis=0)

@@ -16,7 +16,6 @@ import can
 import pytest
 
 from htv_ctrl.config import ControllerConfig
-from htv_ctrl.errors import TransportError
 from htv_hw.emulator import McuEmulator
 from htv_hw.hal import PwmCommand, Status, open_hal
 from htv_hw.sim.vehicle import SimVehicle

@@ -114,7 +114,7 @@ def record_forever(path) -> None:
     while True:
         now = time.monotonic_ns()
         (sample,) = synthetic_samples(pipeline, 1)
-        sample = dataclasses.replace(sample, t_ns=now, seq=i & 0xFFFF)
+        sample = sample._replace(t_ns=now, seq=i & 0xFFFF)
         if state is None:
             state = pipeline.initial_state(sample)
         out = pipeline.output(state, sample)
