@@ -19,14 +19,21 @@ cannot be rerun exactly and raises :class:`~htv_ctrl.errors.LogFormatError`.
 
 from __future__ import annotations
 
+import gc
+import json
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from operator import itemgetter
+
+import numpy as np
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
 from replay import logformat as lf
-from replay.logreader import RideLog, Truncation
+from replay.logreader import ChannelMessages, RideLog, Truncation
 from replay.pipeline import Pipeline
+from replay.progress import progress
 
 #: the /htv/command fields compared on every cycle (their names in reports), in message order
 COMMAND_FIELDS: tuple[str, ...] = (
@@ -57,7 +64,8 @@ class LoggedRide:
     values of :data:`FIELDS` (``values[field][cycle]``); ``supervisor`` {cycle: (mode, reason,
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
-    ``devices`` (DeviceSet); ``path``; ``truncated_at`` (:class:`Truncation` or None)."""
+    ``devices`` (DeviceSet); ``path``; ``truncated_at`` (:class:`Truncation` or None);
+    ``excitation`` (:class:`~replay.identify.Excitation` of an identification ride, else None)."""
 
     path: str
     config: object
@@ -68,6 +76,7 @@ class LoggedRide:
     supervisor: dict[int, tuple[str, str, int]] = field(default_factory=dict)
     events: dict[int, list[Event]] = field(default_factory=dict)
     truncated_at: Truncation | None = None
+    excitation: object = None
 
     @property
     def cycles(self) -> int:
@@ -164,94 +173,175 @@ def _jsonable(value):
 
 
 # -- reading ------------------------------------------------------------------------------
-def _command_row(m: dict) -> tuple:
-    return tuple(m[key] for key in COMMAND_FIELDS)
-
-
-def _estimate_row(m: dict) -> tuple:
-    return tuple(m[key] for key in _ESTIMATE_KEYS)
+#: the /htv/sample fields read: the Sample's, then samples_missed
+_SAMPLE_KEYS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed")
+_regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
 def _regulator_row(m: dict) -> tuple:
     p, y = m["pitch"], m["yaw"]
-    return (p["kp_hat"], p["kd_hat"], p["k_robust"], p["s"], y["kp_hat"], y["kd_hat"], y["k_robust"], y["s"])
+    return _regulator_part(p) + _regulator_part(y)
 
 
-#: the per-cycle channels read besides the sample, in the order the recorder writes them
-_ROW_OF = {lf.TOPIC_ESTIMATE: _estimate_row, lf.TOPIC_REGULATOR: _regulator_row, lf.TOPIC_COMMAND: _command_row}
+def _event_row(m: dict) -> Event | None:
+    """A supervisor event as (level, name, message); None for one of :data:`NON_SUPERVISOR_SOURCES`."""
+    if m["name"] in NON_SUPERVISOR_SOURCES:
+        return None
+    return m["level"], m["name"], m["message"]
 
 
+#: the per-cycle channels read besides the sample, in the order the recorder writes them: what each message gives
+_ROW_OF = {lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS), lf.TOPIC_REGULATOR: _regulator_row,
+           lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS)}
+#: what a message of each channel read gives
+_READ_AS = {lf.TOPIC_SAMPLE: itemgetter(*_SAMPLE_KEYS), **_ROW_OF,
+            lf.TOPIC_SUPERVISOR: itemgetter("mode", "reason", "flags"), lf.TOPIC_EVENTS: _event_row}
+#: the ranks of the problems one message can have, in the order they are looked for
+_UNDECODABLE, _OUT_OF_ORDER, _FIELD_MISSING = range(3)
+
+
+def _excitation(log: RideLog):
+    """The log's ``htv.excitation`` record as an :class:`~replay.identify.Excitation`, or None."""
+    record = log.metadata.get(lf.META_EXCITATION)
+    if record is None:
+        return None
+    from replay.identify import Excitation
+
+    try:
+        return Excitation.from_dict(json.loads(record["json"]))
+    except (KeyError, ValueError, ConfigError) as err:
+        raise LogFormatError(f"ride log {log.path}: its {lf.META_EXCITATION} metadata record is invalid: "
+                             f"{err}") from None
+
+
+def _rows(path: str, topic: str, channel: ChannelMessages) -> tuple[list, tuple | None]:
+    """What each message of ``channel`` gives (:data:`_READ_AS`), decoded in one go; and
+    the problem (position, rank, text) of the first message that is not a message or
+    lacks a field, the rows stopping before it (None when there is none)."""
+    read, decode = _READ_AS[topic], lf.decode_message
+    try:
+        return list(map(read, map(decode, channel.data))), None
+    except (LogFormatError, KeyError):  # find the first message at fault
+        pass
+    rows: list = []
+    for data, log_time, position in zip(channel.data, channel.log_times, channel.positions):
+        where = f"ride log {path}: the {topic} message at log time {log_time} ns"
+        try:
+            message = decode(data)
+        except LogFormatError as err:
+            return rows, (position, _UNDECODABLE, f"{where}: {err}")
+        try:
+            rows.append(read(message))
+        except KeyError as err:
+            return rows, (position, _FIELD_MISSING, f"{where} has no field {err.args[0]!r}")
+    raise AssertionError("a message failed to read once and not again")
+
+
+def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_positions: np.ndarray) -> list[tuple]:
+    """The first message out of cycle order (position, rank, text) of each per-cycle
+    channel: the samples must be cycles 0, 1, 2, … and each other per-cycle message
+    follow its cycle's sample, in channel order."""
+    problems = []
+    sequences = channels[lf.TOPIC_SAMPLE].sequences
+    if sequences != list(range(len(sequences))):
+        k = next(k for k, sequence in enumerate(sequences) if sequence != k)
+        problems.append((int(sample_positions[k]), _OUT_OF_ORDER,
+                         f"ride log {path} lacks cycles {k}–{sequences[k] - 1} (the recorder dropped them): an "
+                         "exact rerun needs every cycle"))
+    for topic in _ROW_OF:
+        channel = channels[topic]
+        cycle = np.searchsorted(sample_positions, channel.positions) - 1  # the last sample's before each
+        out_of_place = (np.asarray(channel.sequences, dtype=np.int64) != cycle) | (cycle != np.arange(cycle.size))
+        if out_of_place.any():
+            j = int(np.argmax(out_of_place))
+            problems.append((channel.positions[j], _OUT_OF_ORDER,
+                             f"ride log {path}: a {topic} message of cycle {channel.sequences[j]} out of place "
+                             f"(after the sample of cycle {cycle[j]})"))
+    return problems
+
+
+@contextmanager
+def _collector_paused():
+    """The cyclic garbage collector off, and back on after: building a long log's
+    millions of acyclic messages and rows, it would traverse them again and again
+    (40 % of the load time)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+@_collector_paused()
 def load_ride(log: RideLog) -> LoggedRide:
     """The replay inputs and logged outputs of ``log``, in one pass (see the module
-    docstring).  Raises :class:`~htv_ctrl.errors.LogFormatError` (one line) for a log
-    without a complete cycle, with missing fields or messages, or whose cycles are not
-    consecutive."""
+    docstring): the channels are read whole and decoded channel by channel.  Raises
+    :class:`~htv_ctrl.errors.LogFormatError` (one line, on the first message at fault in
+    file order) for a log without a complete cycle, with missing fields or messages, or
+    whose cycles are not consecutive."""
     path = str(log.path)
     try:
         config, devices = log.controller_config(), log.device_set()
     except ConfigError as err:
         raise LogFormatError(f"ride log {path}: its stored configuration is invalid: {err}") from None
-    ride = LoggedRide(path, config, devices)
-    samples, missed = ride.samples, ride.samples_missed
-    rows = {topic: [] for topic in _ROW_OF}
-    decode = lf.decode_message
-    cycle = -1  # the cycle the messages read so far belong to
-    for topic, raw in log.raw_messages(_TOPICS):
-        try:
-            message = decode(raw.data)
-        except LogFormatError as err:
-            raise LogFormatError(f"ride log {path}: the {topic} message at log time {raw.log_time} ns: "
-                                 f"{err}") from None
-        try:
-            if topic == lf.TOPIC_SAMPLE:
-                if raw.sequence != cycle + 1:
-                    raise LogFormatError(f"ride log {path} lacks cycles {cycle + 1}–{raw.sequence - 1} (the "
-                                         "recorder dropped them): an exact rerun needs every cycle")
-                cycle = raw.sequence
-                samples.append(Sample(message["t_ns"], message["seq"], message["gyro"], message["tilt"],
-                                      message["pot"], message["battery"], message["status"]))
-                missed.append(message["samples_missed"])
-            elif topic in rows:
-                column = rows[topic]
-                if raw.sequence != cycle or len(column) != cycle:
-                    raise LogFormatError(f"ride log {path}: a {topic} message of cycle {raw.sequence} out of "
-                                         f"place (after the sample of cycle {cycle})")
-                column.append(_ROW_OF[topic](message))
-            elif topic == lf.TOPIC_SUPERVISOR:
-                ride.supervisor[cycle] = (message["mode"], message["reason"], message["flags"])
-            elif message["name"] not in NON_SUPERVISOR_SOURCES:
-                ride.events.setdefault(cycle, []).append((message["level"], message["name"], message["message"]))
-        except KeyError as err:
-            raise LogFormatError(f"ride log {path}: the {topic} message at log time {raw.log_time} ns has no "
-                                 f"field {err.args[0]!r}") from None
+    ride = LoggedRide(path, config, devices, excitation=_excitation(log))
+    channels = log.read_channels(_TOPICS)
     ride.truncated_at = log.truncated_at
-    complete = min([len(samples)] + [len(column) for column in rows.values()])
-    if ride.truncated_at is None and complete < len(samples):
-        lacking = next(topic for topic, column in rows.items() if len(column) == complete)
+    rows, problems = {}, []
+    for topic in _TOPICS:
+        rows[topic], problem = _rows(path, topic, channels[topic])
+        problems += [problem] if problem else []
+    sample_positions = np.asarray(channels[lf.TOPIC_SAMPLE].positions, dtype=np.int64)
+    problems += _order_problems(path, channels, sample_positions)
+    if problems:
+        raise LogFormatError(min(problems)[2])
+    cycles = len(rows[lf.TOPIC_SAMPLE])
+    complete = min([cycles] + [len(rows[topic]) for topic in _ROW_OF])
+    if ride.truncated_at is None and complete < cycles:
+        lacking = next(topic for topic in _ROW_OF if len(rows[topic]) == complete)
         raise LogFormatError(f"ride log {path}: cycle {complete} has no {lacking} message")
     if ride.truncated_at is not None:
         # the last cycle's supervisor messages and events may lie beyond the break: leave it out
         complete = max(complete - 1, 0)
-    del samples[complete:], missed[complete:]
-    for column in rows.values():
-        del column[complete:]
-    ride.supervisor = {k: v for k, v in ride.supervisor.items() if k < complete}
-    ride.events = {k: v for k, v in ride.events.items() if k < complete}
-    if not samples:
+    def by_cycle(topic: str) -> list[tuple[int, tuple]]:
+        """(cycle, row) of the complete cycles' messages: each belongs to the last sample before it."""
+        cycles = np.searchsorted(sample_positions, channels[topic].positions) - 1
+        return [(int(k), row) for k, row in zip(cycles, rows[topic]) if row is not None and k < complete]
+
+    ride.supervisor = dict(by_cycle(lf.TOPIC_SUPERVISOR))
+    for k, event in by_cycle(lf.TOPIC_EVENTS):
+        ride.events.setdefault(k, []).append(event)
+    if complete == 0:
         where = f" ({ride.truncated_at})" if ride.truncated_at else ""
         raise LogFormatError(f"ride log {path} holds no complete cycle to replay{where}")
-    ride.values = dict(zip(FIELDS, (*zip(*rows[lf.TOPIC_COMMAND]), *zip(*rows[lf.TOPIC_ESTIMATE]),
-                                    *zip(*rows[lf.TOPIC_REGULATOR]))))
+    *sample_columns, missed = zip(*rows[lf.TOPIC_SAMPLE][:complete])
+    ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
+    ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR)
+                                    for column in zip(*rows[topic][:complete]))))
     return ride
 
 
 # -- rerunning ----------------------------------------------------------------------------
-def replay(ride: LoggedRide, config=None, devices=None) -> ReplayResult:
+def _pipeline(ride: LoggedRide, config, devices):
+    """The pipeline the ride ran: :class:`~replay.pipeline.Pipeline`, or for a log with an
+    excitation :class:`~replay.identify.ExcitedPipeline` carrying it."""
+    if ride.excitation is None:
+        return Pipeline(config, devices)
+    from replay.identify import ExcitedPipeline
+
+    return ExcitedPipeline(config, ride.excitation, devices)
+
+
+def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | None = False) -> ReplayResult:
     """Run ``ride``'s samples through a pipeline built from ``config`` (a
     ControllerConfig) and ``devices`` (a DeviceSet) — the logged ones by default — as
     the ride loop does: filters start at the first sample, ``samples_missed`` as logged,
-    Step 5 after each output.  Per-cycle results in a :class:`ReplayResult`."""
-    pipeline = Pipeline(ride.config if config is None else config, ride.devices if devices is None else devices)
+    Step 5 after each output.  Per-cycle results in a :class:`ReplayResult`.
+    ``show_progress``: draw a bar over the cycles (None: when stderr is a terminal,
+    :mod:`replay.progress`)."""
+    pipeline = _pipeline(ride, ride.config if config is None else config, ride.devices if devices is None else devices)
     samples, missed = ride.samples, ride.samples_missed
     n = len(samples)
     rows = [None] * n
@@ -260,16 +350,16 @@ def replay(ride: LoggedRide, config=None, devices=None) -> ReplayResult:
     output, advance = pipeline.output, pipeline.advance
     state = pipeline.initial_state(samples[0])
     previous_seq = samples[0].seq - 1
-    for k in range(n):
+    for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
         expected[k] = (sample.seq - previous_seq - 1) & 0xFFFF
         previous_seq = sample.seq
         out = output(state, sample, missed[k])
         state = advance(state, out)
-        c, b, d = out.cycle, out.bridge, out.decision
+        c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command
         p, y = state.controller.pitch, state.controller.yaw
         rows[k] = (c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right, c.duty_left,
-                   c.duty_right, b.duty_left, b.duty_right, b.brake, b.flags_left, b.flags_right, out.command.seq,
+                   c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right, cmd.seq,
                    c.finite, c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
                    p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw)
         modes[k] = d.mode.name
@@ -331,9 +421,10 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     if result.cycles != n:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {n}")
     tally = _Tally(result.t_ns)
-    for k, (logged, recomputed) in enumerate(zip(ride.samples_missed, result.expected_missed)):
-        if logged != recomputed:
-            tally.add(k, "sample.samples_missed", logged, recomputed, 0)
+    if ride.samples_missed != result.expected_missed:
+        for k, (logged, recomputed) in enumerate(zip(ride.samples_missed, result.expected_missed)):
+            if logged != recomputed:
+                tally.add(k, "sample.samples_missed", logged, recomputed, 0)
     for order, name in enumerate(FIELDS, start=1):
         logged_column, recomputed_column = ride.values[name], result.values[name]
         if logged_column == recomputed_column:  # all equal (a NaN only where it is the same object)
@@ -343,18 +434,23 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
             if not (a == b or (a != a and b != b)):
                 tally.add(k, name, a, b, order)
     order = len(FIELDS) + 1
-    logged_mode = None
-    for k in range(n):
-        change = ride.supervisor.get(k)
-        if change is not None:
-            logged_mode = change[0]
-        if logged_mode != result.modes[k]:
-            tally.add(k, "mode", logged_mode, result.modes[k], order)
-        if change is not None and (k == 0 or result.modes[k] != result.modes[k - 1]):
-            if change[1] != result.reasons[k]:
-                tally.add(k, "supervisor.reason", change[1], result.reasons[k], order + 1)
-            if change[2] != result.fault_flags[k]:
-                tally.add(k, "supervisor.flags", change[2], result.fault_flags[k], order + 2)
+    modes = result.modes
+    changes = sorted(k for k in ride.supervisor if 0 <= k < n)
+    logged_modes = [None] * n  # the logged mode of every cycle: the last change's
+    for k, until in zip(changes, changes[1:] + [n]):
+        logged_modes[k:until] = [ride.supervisor[k][0]] * (until - k)
+    found = []  # (cycle, rank within the cycle, field, logged, recomputed)
+    if logged_modes != modes:
+        found += [(k, 0, "mode", a, b) for k, (a, b) in enumerate(zip(logged_modes, modes)) if a != b]
+    for k in changes:
+        if k == 0 or modes[k] != modes[k - 1]:
+            _, reason, flags = ride.supervisor[k]
+            if reason != result.reasons[k]:
+                found.append((k, 1, "supervisor.reason", reason, result.reasons[k]))
+            if flags != result.fault_flags[k]:
+                found.append((k, 2, "supervisor.flags", flags, result.fault_flags[k]))
+    for k, rank, name, logged, recomputed in sorted(found, key=lambda mismatch: mismatch[:2]):
+        tally.add(k, name, logged, recomputed, order + rank)
     for k in sorted(set(ride.events) | set(result.events)):
         logged_events, recomputed_events = ride.events.get(k, []), result.events.get(k, [])
         if logged_events != recomputed_events:

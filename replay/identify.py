@@ -37,13 +37,15 @@ yaw a hundred times more than the friction A66 stands for.
 
 The what-if (:func:`what_if`) runs the full simulator — nonlinear plant, drive, sensors —
 with its rider fitted so that the simulator's linearisation equals the identified plant
-(:func:`rider_for`).
+(:func:`rider_for`); :func:`what_if_change` rides it before and after a configuration change.
+From a ride log (``htv ride --excite``, ``htv identify``): :func:`identify_log`, its
+arrays :meth:`RideArrays.from_log`, the excitation from the log's ``htv.excitation`` record.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Sequence
 
 import numpy as np
@@ -53,6 +55,7 @@ import scipy.stats
 from scipy.interpolate import BSpline
 
 from htv_ctrl.config import ControllerConfig
+from htv_ctrl.configio import is_finite_number
 from htv_ctrl.errors import ConfigError, HtvError
 from htv_ctrl.metrics import control_effort, iae
 from htv_ctrl.model import G, Chassis, PlantChannel, Rider, linearise, rider_preset, vehicle_params
@@ -65,6 +68,7 @@ from htv_hw.sim.sensors import SensorModel
 from htv_hw.sim.vehicle import SimVehicle
 from replay.pipeline import Pipeline, PipelineOutput, PipelineState
 from replay.ride import ride as run_ride
+from replay.whatif import config_differences
 
 #: a coefficient counts as identified when the half-width of its 95 % interval is below
 #: this fraction of |estimate| (:attr:`ChannelFit.identified`)
@@ -145,6 +149,26 @@ class RideArrays:
                  o.command.duty_left, o.command.duty_right, o.measurements.battery_v,
                  o.cycle.omega_left, o.cycle.omega_right) for t, o in zip(times_ns, outputs)]
         return cls(*np.array(rows, dtype=float).T, rate_hz=float(rate_hz))
+
+    @classmethod
+    def from_log(cls, ride) -> "RideArrays":
+        """From a loaded ride log (:class:`replay.engine.LoggedRide`), exactly what
+        :meth:`from_outputs` would have had during the ride: the logged estimates and
+        commands (``/htv/estimate``, ``/htv/command`` — the duties handed to the HAL, an
+        excitation included), and the measurements converted from the logged raw samples
+        by the logged devices' adapters (:meth:`replay.pipeline.Pipeline.measurements`)."""
+        if not ride.samples:
+            raise IdentificationError(f"ride log {ride.path} has no cycles")
+        pipeline = Pipeline(ride.config, ride.devices)
+        measurements = [pipeline.measurements(pipeline.readings(s)) for s in ride.samples]
+        gyro, tilt, battery = np.array([(m.omega_gyro, m.theta_tilt, m.battery_v) for m in measurements],
+                                       dtype=float).T
+        v = ride.values
+        t_ns = np.array([s.t_ns for s in ride.samples], dtype=np.int64)
+        return cls((t_ns - t_ns[0]) * 1e-9, v["estimate.theta"], v["estimate.omega"], v["estimate.delta"],
+                   v["estimate.delta_dot"], v["c_theta"], v["c_delta"], gyro, tilt,
+                   v["duty_left"], v["duty_right"], battery, v["omega_left"], v["omega_right"],
+                   rate_hz=float(ride.config.rate_hz))
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,6 +255,38 @@ class Excitation:
             raise ConfigError(f"excitation must run longer than its two ramps, got {self.start_s:g}..{self.stop_s:g} s "
                               f"with ramp_s {self.ramp_s:g}")
 
+    def to_dict(self) -> dict:
+        """Plain JSON data (the ride log's ``htv.excitation`` record); :meth:`from_dict` reverses it."""
+        return {"pitch_torque_rms": self.pitch_torque_rms, "yaw_torque_rms": self.yaw_torque_rms,
+                "band_hz": list(self.band_hz), "start_s": self.start_s, "stop_s": self.stop_s,
+                "ramp_s": self.ramp_s, "seed": self.seed}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Excitation":
+        """From :meth:`to_dict`'s form (missing keys take the defaults); ConfigError naming
+        the key for an unknown key or a value of the wrong type."""
+        if not isinstance(data, dict):
+            raise ConfigError(f"excitation must be a table, got {data!r}")
+        names = [f.name for f in fields(cls)]
+        unknown = sorted(set(data) - set(names))
+        if unknown:
+            raise ConfigError(f"unknown excitation key {unknown[0]} (known: {', '.join(names)})")
+        kwargs = {}
+        for name, value in data.items():
+            if name == "seed":
+                if isinstance(value, bool) or not isinstance(value, int):
+                    raise ConfigError(f"excitation seed must be an integer, got {value!r}")
+                kwargs[name] = value
+            elif name == "band_hz":
+                if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(map(is_finite_number, value))):
+                    raise ConfigError(f"excitation band_hz must be two numbers [low, high] in Hz, got {value!r}")
+                kwargs[name] = (float(value[0]), float(value[1]))
+            else:
+                if not is_finite_number(value):
+                    raise ConfigError(f"excitation {name} must be a finite number, got {value!r}")
+                kwargs[name] = float(value)
+        return cls(**kwargs)
+
     @property
     def window(self) -> tuple[float, float]:
         """(start_s, stop_s): the time window to identify from [s of ride time]."""
@@ -282,6 +338,7 @@ class ExcitedPipeline:
             raise ConfigError("an excited ride needs drive.stall_torque > 0 to turn torque into duty")
         self.pipeline = Pipeline(identification_config(config), devices)
         self.config = self.pipeline.config
+        self.devices = devices
         self.excitation = excitation
         e_theta, e_delta = excitation.torques(config.rate_hz)
         scale = 0.5 / config.drive.stall_torque
@@ -631,6 +688,30 @@ def identify(ride: RideArrays, known: KnownParameters | None = None, window: tup
                           known, window, window_samples, disturbance_knot_s, min_wheel_speed)
 
 
+def identify_log(ride, known: KnownParameters | None = None, window: tuple[float, float] | None = None,
+                 **settings) -> Identification:
+    """:func:`identify` on a loaded ride log (:class:`replay.engine.LoggedRide`,
+    :meth:`RideArrays.from_log`) of an identification ride: one recorded with an
+    :class:`Excitation` (``htv ride --excite``, the log's ``htv.excitation`` record).
+
+    ``known`` defaults to the logged configuration's drive and the logged devices' gyro
+    (:meth:`KnownParameters.from_config`); ``window`` [s of ride time] to the
+    excitation's; ``settings`` are :func:`identify`'s.  IdentificationError (one line,
+    naming the log) for a log without an excitation — an ordinary ride does not identify
+    the plant (docs/identification.md §4) — and for one too short or without usable
+    samples."""
+    excitation = ride.excitation
+    if excitation is None:
+        raise IdentificationError(f"ride log {ride.path} has no excitation: an ordinary ride does not identify the "
+                                  "plant (the rider's lean is not measured); record one with htv ride --excite")
+    known = KnownParameters.from_config(ride.config, ride.devices) if known is None else known
+    try:
+        return identify(RideArrays.from_log(ride), known, excitation.window if window is None else window,
+                        **settings)
+    except IdentificationError as err:
+        raise IdentificationError(f"ride log {ride.path}: {err}") from None
+
+
 # -- the figure -----------------------------------------------------------------------------
 def fit_figure(identification: Identification, ride: RideArrays, path) -> None:
     """Write a PNG to ``path``: the ride's gyro rate and handlebar angle with the window
@@ -746,7 +827,8 @@ class WhatIf:
     """A closed-loop rerun on the identified plant: the ``rider`` fitted to it, the
     simulated ``ride``, and ``metrics`` (:mod:`htv_ctrl.metrics`): ``pitch_iae`` ∫|θ| dt and
     ``yaw_iae`` ∫|δ − δ_ref| dt [rad·s], ``pitch_effort`` ∫Cθ² dt and ``yaw_effort``
-    ∫Cδ² dt [N²·m²·s], ``max_abs_pitch_deg`` [°], and the ride's ``faults`` (a fall ends it)."""
+    ∫Cδ² dt [N²·m²·s], ``max_abs_pitch_deg`` [°], the ride's ``faults`` (a fall ends it) and
+    the supervisor's ``final_mode``."""
 
     rider: Rider
     ride: SimulatedRide
@@ -769,5 +851,25 @@ def what_if(identification: Identification, config: ControllerConfig, duration_s
         "yaw_effort": control_effort(t, arrays.c_delta),
         "max_abs_pitch_deg": float(np.degrees(np.max(np.abs(truth.pitch)))),
         "faults": list(sim.summary["faults"]),
+        "final_mode": sim.summary["final_mode"],
     }
     return WhatIf(rider, sim, metrics)
+
+
+def what_if_change(identification: Identification, original: ControllerConfig, changed: ControllerConfig,
+                   duration_s: float, scenario: str | Scenario = "lean-and-turn", seed: int = 0) -> dict:
+    """Before and after a configuration change, closed loop on the identified plant:
+    :func:`what_if` with ``original`` and with ``changed`` (same rider, scenario, noise
+    ``seed``, ``duration_s`` [s]).  Plain data: the fitted ``rider`` (mass [kg], height
+    [m], yaw radius of gyration as a fraction of the height), the ``changed`` keys {dotted key: [original,
+    changed]}, and the ``before`` and ``after`` metrics of :class:`WhatIf`."""
+    if not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"what-if duration must be > 0 s, got {duration_s}")
+    before = what_if(identification, original, duration_s, scenario, seed)
+    after = what_if(identification, changed, duration_s, scenario, seed)
+    rider = before.rider
+    return {"rider": {"name": rider.name, "mass_kg": rider.mass, "height_m": rider.height,
+                      "yaw_gyration": rider.yaw_gyration},
+            "changed": {key: list(pair) for key, pair in config_differences(original, changed).items()},
+            "duration_s": duration_s, "scenario": scenario if isinstance(scenario, str) else scenario.name,
+            "seed": seed, "before": before.metrics, "after": after.metrics}

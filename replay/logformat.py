@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.writer import IndexType
+from orjson import loads as _loads  # the same values as json (floats correctly rounded), ~6x faster
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 
@@ -61,6 +62,7 @@ META_CONFIG = "htv.config"        # json (ControllerConfig.to_dict()), toml (its
 META_DEVICES = "htv.devices"      # json (DeviceSet.to_dict())
 META_SCENARIO = "htv.scenario"    # json (the caller's scenario/backend description)
 META_RECORDER = "htv.recorder"    # written on close: drops, write_errors, messages, ending
+META_EXCITATION = "htv.excitation"  # json (replay.identify.Excitation.to_dict()); only an excited ride's
 
 
 class LogLevel(enum.IntEnum):
@@ -186,7 +188,8 @@ _COMMAND = _message_schema("htv.Command", "the commands of Steps 2–4 and the c
     "duty_right_requested": _number("right duty the controller asked for, before the supervisor and the "
                                     "H-bridge adapter [1] (signed, 1 = 100 %)"),
     "duty_left": _number("left duty of the PWM command handed to the HAL: after the supervisor and the "
-                         "H-bridge adapter (limit, dead band, slew) [1]"),
+                         "H-bridge adapter (limit, dead band, slew), an identification ride's excitation "
+                         "(htv.excitation) added [1]"),
     "duty_right": _number("right duty of the PWM command handed to the HAL (as duty_left) [1]"),
     "brake": _boolean("the PWM command asks the bridges to brake (both low sides on)"),
     "flags_left": _integer("DriveFlag bits of the left bridge [1]: 1 NON_FINITE, 2 LIMITED, 4 DEAD_BAND, "
@@ -306,7 +309,7 @@ def decode_message(data: bytes) -> dict:
     """JSON bytes of a message → the dict that was encoded (non-finite floats restored).
     Raises :class:`~htv_ctrl.errors.LogFormatError` for bytes that are not such a message."""
     try:
-        message = json.loads(data)
+        message = _loads(data)
     except (ValueError, UnicodeDecodeError) as err:
         raise LogFormatError(f"message is not valid JSON: {err}") from None
     if not isinstance(message, dict):
@@ -341,10 +344,12 @@ def software_version() -> dict[str, str]:
     return {"htv": htv, "git": git}
 
 
-def metadata_records(config, devices, scenario: dict) -> dict[str, dict[str, str]]:
+def metadata_records(config, devices, scenario: dict, excitation=None) -> dict[str, dict[str, str]]:
     """The MCAP metadata records that make a log self-describing: format version and
     software version, the controller configuration (``config``: a ControllerConfig), the
-    device calibration (``devices``: a DeviceSet) and the ``scenario`` dict.  Raises
+    device calibration (``devices``: a DeviceSet), the ``scenario`` dict and, for an
+    identification ride, the ``excitation`` added to its commands (a
+    replay.identify.Excitation, or None).  Raises
     :class:`~htv_ctrl.errors.ConfigError` when ``scenario`` is not JSON-serialisable."""
     if not isinstance(scenario, dict):
         raise ConfigError(f"the ride log's scenario description must be a dict, got {type(scenario).__name__}")
@@ -353,12 +358,15 @@ def metadata_records(config, devices, scenario: dict) -> dict[str, dict[str, str
     except (TypeError, ValueError) as err:
         raise ConfigError(f"the ride log's scenario description is not plain JSON data: {err}") from None
     version = software_version()
-    return {
+    records = {
         META_FORMAT: {"format_version": str(FORMAT_VERSION), "htv": version["htv"], "git": version["git"]},
         META_CONFIG: {"json": json.dumps(config.to_dict()), "toml": config.to_toml()},
         META_DEVICES: {"json": json.dumps(devices.to_dict())},
         META_SCENARIO: {"json": scenario_json},
     }
+    if excitation is not None:
+        records[META_EXCITATION] = {"json": json.dumps(excitation.to_dict())}
+    return records
 
 
 def foxglove_time(t_ns: int) -> dict:

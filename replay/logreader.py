@@ -5,6 +5,8 @@ the data, and a crashed (non-indexed) one by one pass over its records with the 
 package's stream reader, up to the first record it cannot read.  Messages are read the
 same way for both: in file order (the order the recorder got them), decoded with
 :func:`replay.logformat.decode_message`, so floats are exactly the recorded ones.
+:meth:`RideLog.read_channels` reads whole channels in one pass into lists, undecoded —
+what a replay reads, without building a record per message.
 
 A log that stops early — killed mid-write, cut short, corrupted — is read up to its last
 good record and says so in :attr:`RideLog.truncated_at` (found at open for a crashed
@@ -100,8 +102,22 @@ class RawMessage(NamedTuple):
     data: bytes
 
 
+class ChannelMessages(NamedTuple):
+    """The undecoded messages of one channel, read whole (:meth:`RideLog.read_channels`):
+    per message, in file order, its MCAP ``sequences`` [1], ``log_times`` [ns], JSON
+    ``data`` and ``positions`` (its index among all the messages read in that pass, in
+    file order, so messages of different channels can be set in order) [1]."""
+
+    sequences: list[int]
+    log_times: list[int]
+    data: list[bytes]
+    positions: list[int]
+
+
 _RECORD_HEAD = struct.Struct("<BQ")     # opcode, length
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+#: a message record's head up to its log time: opcode, length, channel id, sequence, log time
+_MESSAGE_RECORD_HEAD = struct.Struct("<BQHIQ")
 
 
 def _chunk_data(chunk: Chunk) -> bytes:
@@ -138,7 +154,9 @@ class _Scan:
         self.truncation: Truncation | None = None
         self.last_time: int | None = None
 
-    def messages(self, wanted: set[int] | None = None) -> Iterator[RawMessage]:
+    def _records(self) -> Iterator[tuple[object, bytes | None]]:
+        """(record, its records decompressed for a chunk, else None) of each readable
+        record, in file order, up to the first unreadable one (:attr:`truncation`)."""
         self.f.seek(0)
         records = StreamReader(self.f, emit_chunks=True, record_size_limit=_RECORD_SIZE_LIMIT).records
         good = len(_MAGIC)
@@ -152,6 +170,10 @@ class _Scan:
                 self.truncation = Truncation(good, self.last_time, self._failure(good, err))
                 return
             good = self.f.tell()
+            yield record, data
+
+    def messages(self, wanted: set[int] | None = None) -> Iterator[RawMessage]:
+        for record, data in self._records():
             if data is not None:
                 yield from self._chunk_messages(data, wanted)
             elif isinstance(record, Message):
@@ -161,6 +183,49 @@ class _Scan:
                                      record.data)
             else:
                 self._take(record)
+
+    def gather(self, channels: dict[int, ChannelMessages]) -> None:
+        """Append every message on the channels of ``channels`` (channel id → the lists
+        to fill) to its lists, in file order; one pass, no record built per message."""
+        sinks = {cid: (c.sequences.append, c.log_times.append, c.data.append, c.positions.append)
+                 for cid, c in channels.items()}
+        position = 0
+        for record, data in self._records():
+            if data is not None:
+                position = self._gather_chunk(data, sinks, position)
+            elif isinstance(record, Message):
+                self.last_time = record.log_time
+                sink = sinks.get(record.channel_id)
+                if sink is not None:
+                    for append, value in zip(sink, (record.sequence, record.log_time, record.data, position)):
+                        append(value)
+                    position += 1
+            else:
+                self._take(record)
+
+    def _gather_chunk(self, data: bytes, sinks: dict, position: int) -> int:
+        """:meth:`gather` for the records of one chunk; the next position."""
+        pos, end = 0, len(data)
+        head = _MESSAGE_RECORD_HEAD.unpack_from
+        while pos < end:
+            try:
+                opcode, length, channel_id, sequence, log_time = head(data, pos)
+            except struct.error:  # shorter than a message head: not a message
+                opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+            body, pos = pos + 9, pos + 9 + length
+            if opcode == _MESSAGE:
+                self.last_time = log_time
+                sink = sinks.get(channel_id)
+                if sink is not None:
+                    add_sequence, add_time, add_data, add_position = sink
+                    add_sequence(sequence)
+                    add_time(log_time)
+                    add_data(data[body + 22:pos])
+                    add_position(position)
+                    position += 1
+            elif opcode in (_SCHEMA, _CHANNEL):
+                self._take_bytes(opcode, data[body:pos])
+        return position
 
     def _chunk_messages(self, data: bytes, wanted: set[int] | None) -> Iterator[RawMessage]:
         pos, end = 0, len(data)
@@ -173,8 +238,12 @@ class _Scan:
                 if wanted is None or channel_id in wanted:
                     yield RawMessage(channel_id, sequence, log_time, publish_time, data[body + 22:pos])
             elif opcode in (_SCHEMA, _CHANNEL):
-                stream = ReadDataStream(io.BytesIO(data[body:pos]))
-                self._take(Schema.read(stream) if opcode == _SCHEMA else Channel.read(stream))
+                self._take_bytes(opcode, data[body:pos])
+
+    def _take_bytes(self, opcode: int, body: bytes) -> None:
+        """A schema or channel record inside a chunk, from its body."""
+        stream = ReadDataStream(io.BytesIO(body))
+        self._take(Schema.read(stream) if opcode == _SCHEMA else Channel.read(stream))
 
     def _take(self, record) -> None:
         if isinstance(record, Channel):
@@ -332,12 +401,8 @@ class RideLog:
     def raw_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, RawMessage]]:
         """(topic, :class:`RawMessage`) in file order, undecoded; on the topics given (all
         by default).  Stops at the first unreadable record and sets :attr:`truncated_at`."""
-        wanted = None if topics is None else set(topics)
-        unknown = set() if wanted is None else wanted - self.channels.keys()
-        if unknown:
-            raise LogFormatError(f"ride log {self.path} has no channel {', '.join(sorted(unknown))}")
         topic_of = self._topic_of
-        ids = None if wanted is None else {cid for cid, topic in topic_of.items() if topic in wanted}
+        ids = None if topics is None else self._channel_ids(topics)
         with _open_file(self.path) as f:
             scan = _Scan(f)
             for message in scan.messages(ids):
@@ -349,6 +414,28 @@ class RideLog:
                 yield topic, message
             if scan.truncation is not None and self.truncated_at is None:
                 self.truncated_at = scan.truncation
+
+    def read_channels(self, topics: Iterable[str]) -> dict[str, ChannelMessages]:
+        """{topic: :class:`ChannelMessages`}: every message on ``topics``, undecoded, read
+        in one pass — what a replay reads whole, at a fraction of the cost per message of
+        :meth:`raw_messages`.  Stops at the first unreadable record and sets
+        :attr:`truncated_at`, as :meth:`raw_messages` does."""
+        ids = self._channel_ids(topics)
+        channels = {cid: ChannelMessages([], [], [], []) for cid in ids}
+        with _open_file(self.path) as f:
+            scan = _Scan(f)
+            scan.gather(channels)
+            if scan.truncation is not None and self.truncated_at is None:
+                self.truncated_at = scan.truncation
+        return {self._topic_of[cid]: messages for cid, messages in channels.items()}
+
+    def _channel_ids(self, topics: Iterable[str]) -> set[int]:
+        """The channel ids of ``topics``; raises LogFormatError for a topic the log lacks."""
+        wanted = set(topics)
+        unknown = wanted - self.channels.keys()
+        if unknown:
+            raise LogFormatError(f"ride log {self.path} has no channel {', '.join(sorted(unknown))}")
+        return {cid for cid, topic in self._topic_of.items() if topic in wanted}
 
     def iter_messages(self, topics: Iterable[str] | None = None) -> Iterator[LogMessage]:
         """Decoded messages on ``topics`` (all by default), in file order."""

@@ -160,16 +160,18 @@ def _open_output(path: Path, force: bool) -> tuple[int, bool]:
 
 
 def _metadata_from(metadata: dict) -> dict[str, dict[str, str]]:
-    """The MCAP metadata records of ``metadata`` = {"config", "devices", "scenario"}."""
+    """The MCAP metadata records of ``metadata`` = {"config", "devices", "scenario"} and
+    optionally "excitation"."""
     if not isinstance(metadata, dict):
         raise ConfigError(f"recorder metadata must be a dict, got {type(metadata).__name__}")
     expected = {"config", "devices", "scenario"}
-    missing, unknown = expected - metadata.keys(), metadata.keys() - expected
+    missing, unknown = expected - metadata.keys(), metadata.keys() - expected - {"excitation"}
     if missing or unknown:
-        raise ConfigError("recorder metadata needs exactly the keys config, devices, scenario"
+        raise ConfigError("recorder metadata needs the keys config, devices, scenario (and optionally excitation)"
                           + (f"; missing {', '.join(sorted(missing))}" if missing else "")
                           + (f"; unknown {', '.join(sorted(map(str, unknown)))}" if unknown else ""))
-    return lf.metadata_records(metadata["config"], metadata["devices"], metadata["scenario"])
+    return lf.metadata_records(metadata["config"], metadata["devices"], metadata["scenario"],
+                               metadata.get("excitation"))
 
 
 class Recorder:
@@ -304,6 +306,7 @@ class Recorder:
         r = out.readings
         c = out.cycle
         b = out.bridge
+        cmd = out.command  # the duties handed to the HAL (an identification ride's excitation included)
         p = state.controller.pitch
         y = state.controller.yaw
         try:
@@ -316,8 +319,8 @@ class Recorder:
                 c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
                 p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
                 c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right,
-                c.duty_left, c.duty_right, b.duty_left, b.duty_right, b.brake, b.flags_left, b.flags_right,
-                out.command.seq, c.finite)
+                c.duty_left, c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right,
+                cmd.seq, c.finite)
         except (struct.error, TypeError) as err:
             self._local_error(f"cycle {self._cycles} at t={t_ns} ns not recordable: {err}")
             return

@@ -10,7 +10,9 @@ Four runs of one ride log, all open loop on the logged samples (:mod:`replay.wha
 A run whose configuration equals the logged one takes the logged outputs (the log *is*
 that run; ``htv replay --check`` shows a rerun equals it bit for bit), and one whose
 configuration equals the what-if one takes the what-if replay, so each distinct
-configuration is replayed once.
+configuration is replayed once.  :func:`start_filter_runs` replays the filter runs that
+need a replay of their own in forked worker processes, while the caller replays the
+what-if configuration: on two cores the report then costs one replay, not two.
 
 :func:`write_report` writes PNG figures (:data:`FIGURES`) and the metrics table
 :data:`METRICS_MD` (Markdown, angles in degrees) and :data:`METRICS_JSON` (SI units), of
@@ -22,7 +24,10 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+import multiprocessing
+import threading
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +36,7 @@ from htv_ctrl.errors import ConfigError
 from htv_ctrl.metrics import control_effort, iae
 from replay import engine
 from replay.engine import LoggedRide, ReplayResult
+from replay.progress import tqdm
 from replay.whatif import config_differences
 
 #: the runs of a report, in table order
@@ -82,20 +88,72 @@ def _replayed_run(name: str, config, result: ReplayResult) -> Run:
                sum(1 for k in range(1, len(modes)) if modes[k] != modes[k - 1]))
 
 
-def build_runs(ride: LoggedRide, config, result: ReplayResult) -> dict[str, Run]:
-    """{name: :class:`Run`} of :data:`RUN_NAMES` for ``ride`` and its what-if replay
-    ``result`` (made with ``config``); the lpf and kalman runs are replayed unless their
-    configuration equals the logged or the what-if one (module docstring)."""
-    runs = {"original": _logged_run("original", ride), "replayed": _replayed_run("replayed", config, result)}
-    for kind in ("lpf", "kalman"):
-        kind_config = ride.config.with_settings([f"filter.kind={kind}"])
+def _filter_configs(ride: LoggedRide) -> dict[str, object]:
+    """{kind: the logged configuration with ``filter.kind`` = kind} of the filter runs."""
+    return {kind: ride.config.with_settings([f"filter.kind={kind}"]) for kind in ("lpf", "kalman")}
+
+
+_worker_ride: LoggedRide | None = None  # a filter-run worker's ride (inherited from the parent)
+
+
+def _take_ride(ride: LoggedRide) -> None:
+    """A forked worker's start: keep ``ride``, and give the progress bars a lock of their
+    own (the parent's bar-monitor thread, which is not here, may have held theirs)."""
+    global _worker_ride
+    _worker_ride = ride
+    tqdm.set_lock(threading.RLock())
+
+
+def _filter_run(kind: str, config) -> Run:
+    """In a worker: the filter run ``kind`` of the inherited ride, replayed with ``config``."""
+    return _replayed_run(kind, config, engine.replay(_worker_ride, config))
+
+
+def start_filter_runs(ride: LoggedRide, config) -> dict[str, Future]:
+    """Start replaying the filter runs of ``ride`` whose configuration equals neither the
+    logged nor the what-if one ``config`` (:func:`build_runs`), each in a worker process
+    forked now, which inherits ``ride`` (nothing is sent to it) and replays while the
+    caller replays ``config``; {kind: Future of its :class:`Run`}, for :func:`build_runs`.
+    Empty where none is needed or the platform cannot fork (:func:`build_runs` then
+    replays them itself)."""
+    configs = {kind: c for kind, c in _filter_configs(ride).items() if c != ride.config and c != config}
+    if (not configs or "fork" not in multiprocessing.get_all_start_methods()
+            or multiprocessing.current_process().daemon):  # a daemon (a dask worker's) may not fork
+        return {}
+    pool = ProcessPoolExecutor(len(configs), mp_context=multiprocessing.get_context("fork"), initializer=_take_ride,
+                               initargs=(ride,))
+    started = {kind: pool.submit(_filter_run, kind, c) for kind, c in configs.items()}
+    pool.shutdown(wait=False)  # the workers exit when their run is done
+    return started
+
+
+def _pair_runs(ride: LoggedRide, config, result: ReplayResult) -> dict[str, Run]:
+    """The original and the what-if (``replayed``) runs."""
+    return {"original": _logged_run("original", ride), "replayed": _replayed_run("replayed", config, result)}
+
+
+def _with_filter_runs(ride: LoggedRide, config, runs: dict[str, Run], started: dict[str, Future] | None) -> dict:
+    """``runs`` (:func:`_pair_runs`) with the lpf and kalman runs added (:func:`build_runs`)."""
+    runs, started = dict(runs), started or {}
+    for kind, kind_config in _filter_configs(ride).items():
         if kind_config == ride.config:
-            runs[kind] = _logged_run(kind, ride)
+            runs[kind] = replace(runs["original"], name=kind)
         elif kind_config == config:
-            runs[kind] = _replayed_run(kind, config, result)
+            runs[kind] = replace(runs["replayed"], name=kind)
+        elif kind in started:
+            runs[kind] = started[kind].result()
         else:
             runs[kind] = _replayed_run(kind, kind_config, engine.replay(ride, kind_config))
     return runs
+
+
+def build_runs(ride: LoggedRide, config, result: ReplayResult,
+               started: dict[str, Future] | None = None) -> dict[str, Run]:
+    """{name: :class:`Run`} of :data:`RUN_NAMES` for ``ride`` and its what-if replay
+    ``result`` (made with ``config``); the lpf and kalman runs are replayed unless their
+    configuration equals the logged or the what-if one (module docstring) — or taken
+    from ``started`` (:func:`start_filter_runs`), waiting for them."""
+    return _with_filter_runs(ride, config, _pair_runs(ride, config, result), started)
 
 
 def _finite_or_name(x: float):
@@ -180,60 +238,75 @@ def envelope(t: np.ndarray, y: np.ndarray, buckets: int = PLOT_BUCKETS) -> tuple
     return np.repeat(starts, 2), np.column_stack([lo, hi]).ravel()
 
 
-def write_figures(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> list[Path]:
-    """The PNG figures of :data:`FIGURES` into ``out_dir`` (matplotlib Agg); their paths."""
+def _pyplot():
+    """matplotlib.pyplot on the Agg (file-only) backend."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _plot(ax, t_s: np.ndarray, runs: dict[str, Run], names, field: str, scale: float = 1.0, ylabel: str = "") -> None:
+    for name in names:
+        ax.plot(*envelope(t_s, runs[name].values[field] * scale), lw=0.8, label=name)
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="best", fontsize=7)
+
+
+def _save(fig, axes, path: Path) -> Path:
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    _pyplot().close(fig)
+    return path
+
+
+def write_pair_figures(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> list[Path]:
+    """The original-versus-replayed figures of :data:`FIGURES` (all but filters.png)
+    into ``out_dir``; their paths."""
+    plt = _pyplot()
     paths = []
-
-    def plot(ax, names, field, scale=1.0, ylabel=""):
-        for name in names:
-            ax.plot(*envelope(t_s, runs[name].values[field] * scale), lw=0.8, label=name)
-        ax.set_ylabel(ylabel)
-        ax.legend(loc="best", fontsize=7)
-
-    def save(fig, axes, name):
-        axes[-1].set_xlabel("time [s]")
-        fig.tight_layout()
-        path = out_dir / name
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        paths.append(path)
-
     deg = math.degrees(1.0)
     pair = ("original", "replayed")
     for name, field, label in (("pitch.png", "estimate.theta", "θ̂P"), ("yaw.png", "estimate.delta", "δ")):
         fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-        plot(axes[0], pair, field, deg, f"{label} [deg]")
+        _plot(axes[0], t_s, runs, pair, field, deg, f"{label} [deg]")
         difference = runs["replayed"].values[field] - runs["original"].values[field]
         axes[1].plot(*envelope(t_s, difference * deg), lw=0.8, color="C2")
         axes[1].set_ylabel(f"{label} replayed − original [deg]")
-        save(fig, axes, name)
+        paths.append(_save(fig, axes, out_dir / name))
     fig, grid = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
     for col, channel in enumerate(CHANNEL_FIELDS):
         symbol = "θ" if channel == "pitch" else "δ"
         for row, (key, label) in enumerate((("kp_hat", f"K̂P{symbol}"), ("kd_hat", f"K̂D{symbol}"),
                                             ("k_robust", f"K{symbol}"))):
-            plot(grid[row, col], pair, f"regulator.{channel}.{key}", ylabel=label)
-    save(fig, grid[:, 0], "gains.png")
+            _plot(grid[row, col], t_s, runs, pair, f"regulator.{channel}.{key}", ylabel=label)
+    paths.append(_save(fig, grid[:, 0], out_dir / "gains.png"))
     fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
     for ax, (field, label) in zip(axes, (("c_theta", "Cθ [N·m]"), ("c_delta", "Cδ [N·m]"),
                                          ("duty_left", "duty left"), ("duty_right", "duty right"))):
-        plot(ax, pair, field, ylabel=label)
-    save(fig, axes, "commands.png")
-    fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-    plot(axes[0], ("lpf", "kalman"), "estimate.theta", deg, "θ̂P [deg]")
-    plot(axes[1], ("lpf", "kalman"), "estimate.omega", deg, "ω̂P [deg/s]")
-    axes[0].set_title("first-order versus Kalman estimates", fontsize=9)
-    save(fig, axes, "filters.png")
+        _plot(ax, t_s, runs, pair, field, ylabel=label)
+    paths.append(_save(fig, axes, out_dir / "commands.png"))
     return paths
 
 
-def write_report(ride: LoggedRide, config, result: ReplayResult, out_dir) -> dict:
+def write_filter_figure(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> Path:
+    """filters.png of :data:`FIGURES` (the lpf and kalman runs) into ``out_dir``; its path."""
+    fig, axes = _pyplot().subplots(2, 1, figsize=(8, 5), sharex=True)
+    deg = math.degrees(1.0)
+    _plot(axes[0], t_s, runs, ("lpf", "kalman"), "estimate.theta", deg, "θ̂P [deg]")
+    _plot(axes[1], t_s, runs, ("lpf", "kalman"), "estimate.omega", deg, "ω̂P [deg/s]")
+    axes[0].set_title("first-order versus Kalman estimates", fontsize=9)
+    return _save(fig, axes, out_dir / "filters.png")
+
+
+def write_report(ride: LoggedRide, config, result: ReplayResult, out_dir,
+                 started: dict[str, Future] | None = None) -> dict:
     """Write the report of ``ride`` and its what-if replay ``result`` (made with
-    ``config``) into the directory ``out_dir`` (created if missing): :data:`FIGURES`,
+    ``config``; ``started`` the filter runs :func:`start_filter_runs` started, else it
+    starts them here and draws the other figures meanwhile) into the
+    directory ``out_dir`` (created if missing): :data:`FIGURES`,
     :data:`METRICS_MD`, :data:`METRICS_JSON`.  Returns the metrics document
     (:func:`metrics_document`) with ``files`` added.  Raises
     :class:`~htv_ctrl.errors.ConfigError` for an ``out_dir`` that cannot be made."""
@@ -242,11 +315,14 @@ def write_report(ride: LoggedRide, config, result: ReplayResult, out_dir) -> dic
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"cannot create report directory {out}: {err.strerror or err}") from None
+    started = start_filter_runs(ride, config) if started is None else started
     t_ns = np.asarray([s.t_ns for s in ride.samples], dtype=np.int64)
     t_s = (t_ns - t_ns[0]) * 1e-9
-    runs = build_runs(ride, config, result)
+    runs = _pair_runs(ride, config, result)
+    figures = write_pair_figures(t_s, runs, out)  # while the filter runs replay
+    runs = _with_filter_runs(ride, config, runs, started)
+    figures.append(write_filter_figure(t_s, runs, out))
     document = metrics_document(ride, runs, t_s)
-    figures = write_figures(t_s, runs, out)
     (out / METRICS_JSON).write_text(json.dumps(document, indent=2, ensure_ascii=False) + "\n")
     (out / METRICS_MD).write_text(metrics_markdown(document))
     return {**document, "files": [p.name for p in figures] + [METRICS_MD, METRICS_JSON]}

@@ -17,3 +17,22 @@ def sim_ride_log(tmp_path_factory):
     proc = htv("ride", "--duration", "5", "--fast", "--out", str(path), "--force")
     assert proc.returncode == 0, proc.stderr
     return path
+
+
+#: the excitation of :func:`excited_ride_log` as `htv ride --json` reports it
+EXCITED_RIDE = {"pitch_torque_rms": 6.0, "yaw_torque_rms": 3.0, "band_hz": [0.3, 4.0],
+                "start_s": 8.0, "stop_s": 30.0, "ramp_s": 0.5, "seed": 3}
+
+
+@pytest.fixture(scope="session")
+def excited_ride_log(tmp_path_factory):
+    """`htv ride --excite`: 30.5 s of the 85 kg rider at 200 Hz, excited over 8-30 s
+    (an identification ride), made once per run."""
+    import json
+
+    path = tmp_path_factory.mktemp("excited_ride") / "ride.mcap"
+    proc = htv("ride", "--duration", "30.5", "--fast", "--seed", "1", "--excite", "--excite-window", "8", "30",
+               "--excite-seed", "3", "--out", str(path), "--force", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["excitation"] == EXCITED_RIDE
+    return path

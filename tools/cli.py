@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "sim-device": "tools.sim_device_cmd",
     "bench": "tools.bench_cmd",
     "replay": "tools.replay_cmd",
+    "identify": "tools.identify_cmd",
 }
 
 

@@ -18,6 +18,14 @@ reports the mismatches (exit 1), its JSON object holding the comparison as ``wha
 ``--report DIR`` (with or without ``--set``/``--filter``) writes PNG figures and a metrics
 table (metrics.md, metrics.json) of the original, the what-if, the first-order-filter and
 the Kalman-filter runs into DIR (:mod:`replay.report`).
+
+Several logs (``htv replay logs/*.mcap --check``) replay as a batch (:mod:`replay.batch`):
+``--jobs N`` processes, or ``--scheduler tcp://HOST:PORT`` to send the jobs to a Dask
+distributed cluster (``pip install 'htv[cluster]'``).  One summary line per log and a
+total; ``--json`` prints ``{"logs": [one object per log], "totals": {...}}``; ``--out`` and
+``--report`` name directories (``OUT/NAME.whatif.mcap``, ``REPORT/NAME/``).  A log that
+cannot be read is reported and the others still run; the exit status is the worst
+log's (2 for one that failed or stops early, 1 for a mismatch).
 """
 
 from __future__ import annotations
@@ -29,18 +37,24 @@ import time
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("log", metavar="RIDE.mcap", help="the ride log")
+    p.add_argument("logs", nargs="+", metavar="RIDE.mcap",
+                   help="the ride log; several (e.g. logs/*.mcap) replay as a batch")
     p.add_argument("--check", action="store_true",
                    help="compare the rerun with the logged outputs bit for bit (exit 1 on any difference)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="what-if: replay with this configuration key changed (repeatable), e.g. pitch.omega_n=6")
     p.add_argument("--filter", metavar="KIND", help="what-if: replay with this filter (kalman or lpf)")
     p.add_argument("--out", metavar="FILE.mcap",
-                   help="what-if: write the original and the replayed channels side by side to this MCAP file")
+                   help="what-if: write the original and the replayed channels side by side to this MCAP file "
+                        "(several logs: into this directory, as NAME.whatif.mcap)")
     p.add_argument("--force", action="store_true", help="overwrite the --out file")
     p.add_argument("--report", metavar="DIR",
                    help="write PNG plots and a metrics table (Markdown, JSON) of the original, what-if, "
-                        "first-order-filter and Kalman-filter runs into this directory")
+                        "first-order-filter and Kalman-filter runs into this directory (several logs: into "
+                        "DIR/NAME/)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N", help="replay several logs in N processes")
+    p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                   help="replay the logs on this Dask distributed scheduler's workers (pip install 'htv[cluster]')")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -48,101 +62,122 @@ def _value(x) -> str:
     return repr(x) if isinstance(x, float) else str(x)
 
 
-def _print_whatif(comparison, out: str | None, written: int) -> None:
-    changed = ", ".join(f"{key} {a!r} -> {b!r}" for key, (a, b) in comparison.changed.items()) or "nothing"
-    print(f"{comparison.path}: {comparison.cycles} cycles replayed open-loop; changed: {changed}")
-    units = {"c_theta": "N*m", "c_delta": "N*m", "duty_left": "", "duty_right": ""}
+def _number(x) -> str:
+    """A float of a JSON result (non-finite ones arrive as "inf" / "nan") to 6 digits."""
+    return f"{float(x):.6g}"
+
+
+_UNITS = {"c_theta": " N*m", "c_delta": " N*m"}
+
+
+def _print_whatif(w: dict) -> None:
+    """The what-if lines of one log's result (its what-if part ``w``)."""
+    changed = ", ".join(f"{key} {a!r} -> {b!r}" for key, (a, b) in w["changed"].items()) or "nothing"
+    print(f"{w['path']}: {w['cycles']} cycles replayed open-loop; changed: {changed}")
     print("largest |replayed - logged|: " + ", ".join(
-        f"{name} {value:.6g}{' ' + units[name] if units[name] else ''}"
-        for name, value in comparison.max_abs_diff.items()))
-    for label, changes in (("original", comparison.original), ("replayed", comparison.replayed)):
-        modes = ", ".join(f"{m.mode} at {m.t_ns / 1e9:.3f} s (cycle {m.cycle})" for m in changes)
+        f"{name} {_number(value)}{_UNITS.get(name, '')}" for name, value in w["max_abs_diff"].items()))
+    for label in ("original", "replayed"):
+        modes = ", ".join(f"{m['mode']} at {m['t_s']:.3f} s (cycle {m['cycle']})" for m in w["mode_changes"][label])
         print(f"mode changes, {label}: {modes or 'none'}")
-    if out is not None:
-        print(f"wrote {out}: {written} messages (/original/htv/..., /replayed/htv/...)")
-
-
-def _write_report(out_dir: str | None, ride, config, result) -> dict:
-    """Write the ``--report`` directory when asked: {"report": {dir, files, report_s [s]}}, else {}."""
-    from replay import report
-
-    if out_dir is None:
-        return {}
-    started = time.perf_counter()
-    files = report.write_report(ride, config, result, out_dir)["files"]
-    return {"report": {"dir": out_dir, "files": files, "report_s": time.perf_counter() - started}}
-
-
-def _print_report(report_json: dict) -> None:
-    if report_json:
-        r = report_json["report"]
+    if w["out"] is not None:
+        print(f"wrote {w['out']}: {w['messages_written']} messages (/original/htv/..., /replayed/htv/...)")
+    if "report" in w:
+        r = w["report"]
         print(f"wrote report {r['dir']}: {', '.join(r['files'])} ({r['report_s']:.2f} s)")
 
 
-def run(args: argparse.Namespace) -> int:
-    from htv_ctrl.errors import ConfigError
-    from replay import engine, whatif
-    from replay.logreader import RideLog
-
-    wants_whatif = bool(args.settings or args.filter is not None or args.out is not None
-                        or args.report is not None)
-    if not (args.check or wants_whatif):
-        raise ConfigError("nothing to do: give --check, --set, --filter, --out or --report")
-    started = time.perf_counter()
-    log = RideLog.open(args.log)
-    ride = engine.load_ride(log)
-    config = whatif.whatif_config(ride.config, args.settings, args.filter) if wants_whatif else ride.config
-    loaded = time.perf_counter()
-    result = engine.replay(ride, config)
-    replayed = time.perf_counter()
-    comparison = whatif.compare_commands(ride, result, config) if wants_whatif else None
-    written = 0
-    if args.out is not None:
-        written = whatif.write_whatif(log, ride, result, config, args.out, args.settings
-                                      + ([f"filter.kind={args.filter}"] if args.filter is not None else []),
-                                      force=args.force)
-    if not args.check:
-        report_json = _write_report(args.report, ride, config, result)
-        if args.json:
-            print(json.dumps({**comparison.to_dict(), "out": args.out, "messages_written": written, **report_json},
-                             indent=2, ensure_ascii=False))
-        else:
-            _print_whatif(comparison, args.out, written)
-            _print_report(report_json)
-        return _truncation_status(ride.truncated_at, ride.path, ride.cycles, 0)
-    report = engine.compare(ride, result)
-    done = time.perf_counter()
-    report_json = _write_report(args.report, ride, config, result)
-    ride_s = report.cycles / ride.config.rate_hz
-    timing = {"ride_s": ride_s, "load_s": loaded - started, "replay_s": replayed - loaded,
-              "compare_s": done - replayed, "speedup": ride_s / max(done - started, 1e-9)}
-    if args.json:
-        extra = {} if comparison is None else {"whatif": {**comparison.to_dict(), "out": args.out,
-                                                          "messages_written": written, **report_json}}
-        print(json.dumps({**report.to_dict(), "timing": timing, **extra}, indent=2, ensure_ascii=False))
+def _print_check(r: dict) -> None:
+    """The --check lines of one log's result."""
+    timing = r["timing"]
+    print(f"{r['path']}: {r['cycles']} cycles compared ({timing['ride_s']:.2f} s of ride), "
+          f"{r['mismatches']} mismatches, largest difference {_number(r['max_abs_diff'])}")
+    print(f"time: load {timing['load_s']:.3f} s, pipeline {timing['replay_s']:.3f} s, "
+          f"compare {timing['compare_s']:.3f} s ({timing['speedup']:.0f}x real time)")
+    first = r["first_mismatch"]
+    if first is None:
+        print("exact: every command and supervisor decision equals the logged one")
     else:
-        print(f"{report.path}: {report.cycles} cycles compared ({ride_s:.2f} s of ride), "
-              f"{report.mismatches} mismatches, largest difference {report.max_abs_diff:.6g}")
-        print(f"time: load {timing['load_s']:.3f} s, pipeline {timing['replay_s']:.3f} s, "
-              f"compare {timing['compare_s']:.3f} s ({timing['speedup']:.0f}x real time)")
-        first = report.first_mismatch
-        if first is None:
-            print("exact: every command and supervisor decision equals the logged one")
-        else:
-            fields = ", ".join(f"{name} {count}" for name, count in report.mismatched_fields.items())
-            print(f"MISMATCH at cycle {first.cycle} (t {first.t_ns / 1e9:.3f} s), field {first.field}: "
-                  f"logged {_value(first.logged)}, recomputed {_value(first.recomputed)}")
-            print(f"differing values per field: {fields}")
-        if comparison is not None:
-            _print_whatif(comparison, args.out, written)
-            _print_report(report_json)
-    return _truncation_status(report.truncated_at, report.path, report.cycles, 0 if report.exact else 1)
+        fields = ", ".join(f"{name} {count}" for name, count in r["mismatched_fields"].items())
+        print(f"MISMATCH at cycle {first['cycle']} (t {first['t_ns'] / 1e9:.3f} s), field {first['field']}: "
+              f"logged {_value(first['logged'])}, recomputed {_value(first['recomputed'])}")
+        print(f"differing values per field: {fields}")
 
 
-def _truncation_status(truncated_at, path: str, cycles: int, status: int) -> int:
-    """``status``, or 2 with a line on stderr saying where a truncated log stopped."""
-    if truncated_at is not None:
-        print(f"htv replay: error: ride log {path} stops early, replayed up to cycle {cycles}: "
-              f"{truncated_at}", file=sys.stderr)
-        return 2
-    return status
+def _whatif_part(r: dict) -> dict | None:
+    """The what-if comparison in one log's result (the result itself without --check)."""
+    return r.get("whatif") if "mismatches" in r else r
+
+
+def _print_one(r: dict, as_json: bool) -> int:
+    """A single log's output, as before batches: its lines or its JSON object."""
+    from htv_ctrl.errors import HtvError
+
+    if "cycles" not in r:
+        raise HtvError(r["error"])
+    if as_json:
+        print(json.dumps(r, indent=2, ensure_ascii=False))
+    else:
+        if "mismatches" in r:
+            _print_check(r)
+        if _whatif_part(r) is not None:
+            _print_whatif(_whatif_part(r))
+    if "error" in r:
+        print(f"htv replay: error: {r['error']}", file=sys.stderr)
+    return r["status"]
+
+
+def _summary_line(r: dict) -> str:
+    """One log's line in a batch."""
+    if "cycles" not in r:
+        return f"{r['path']}: error: {r['error']}"
+    parts = []
+    if "mismatches" in r:
+        first = r["first_mismatch"]
+        parts.append(f"{r['cycles']} cycles, exact" if first is None else
+                     f"{r['cycles']} cycles, {r['mismatches']} mismatches (first at cycle {first['cycle']}, field "
+                     f"{first['field']}), largest difference {_number(r['max_abs_diff'])}")
+    w = _whatif_part(r)
+    if w is not None:
+        if "mismatches" not in r:
+            parts.append(f"{r['cycles']} cycles replayed")
+        parts.append("largest |replayed - logged| " + ", ".join(
+            f"{name} {_number(value)}" for name, value in w["max_abs_diff"].items()))
+        parts.append("same mode changes" if w["same_modes"] else "mode changes differ")
+        if w["out"] is not None:
+            parts.append(f"wrote {w['out']}")
+        if "report" in w:
+            parts.append(f"report in {w['report']['dir']}")
+    if "error" in r:
+        parts.append(f"error: {r['error']}")
+    return f"{r['path']}: " + "; ".join(parts)
+
+
+def _print_batch(results: list[dict], wall_s: float, as_json: bool) -> int:
+    """Several logs' output: a line each and the total, or one JSON object."""
+    from replay.batch import totals
+
+    total = {**totals(results), "wall_s": wall_s}
+    if as_json:
+        print(json.dumps({"logs": results, "totals": total}, indent=2, ensure_ascii=False))
+    else:
+        for r in results:
+            print(_summary_line(r))
+        checked = f"{total['logs'] - total['failed'] - total['mismatched']} ok, {total['mismatched']} mismatched, "
+        print(f"total: {total['logs']} logs, {total['cycles']} cycles, {total['mismatches']} mismatches; "
+              f"{checked}{total['failed']} failed ({wall_s:.2f} s)")
+    failed = [r["path"] for r in results if r["status"] == 2]
+    if failed:
+        print(f"htv replay: error: {len(failed)} of {len(results)} logs failed or stop early: {', '.join(failed)}",
+              file=sys.stderr)
+    return total["status"]
+
+
+def run(args: argparse.Namespace) -> int:
+    from replay import batch
+
+    tasks = batch.plan(args.logs, args.check, args.settings, args.filter, args.out, args.report, args.force)
+    started = time.perf_counter()
+    results = batch.run_batch(tasks, args.jobs, args.scheduler)
+    if len(results) == 1:
+        return _print_one(results[0], args.json)
+    return _print_batch(results, time.perf_counter() - started, args.json)

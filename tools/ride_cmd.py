@@ -5,7 +5,9 @@ ride to an MCAP log (--out), shows a status line while riding (on a terminal, or
 --status), and prints a summary of the ride (or one JSON object with --json).
 Backends: sim (in-process simulated vehicle), serial:URL (any pyserial URL or device
 path), can:INTERFACE:CHANNEL (any python-can interface).  Ctrl-C or SIGTERM stops the
-motors first, then closes the log.
+motors first, then closes the log.  --excite makes it an identification ride: a known
+band-limited torque is added to the commands (replay.identify.Excitation, recorded in
+the log) so that ``htv identify`` can estimate the plant from the log.
 """
 
 from __future__ import annotations
@@ -38,8 +40,37 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="when the log cannot be written mid-ride: go on riding (default) or stop safely")
     p.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                    help="show a status line on stderr while riding (default: when stderr is a terminal)")
+    p.add_argument("--excite", action="store_true",
+                   help="identification ride: add a known band-limited torque to the commands (see htv identify)")
+    p.add_argument("--excite-torque", type=float, nargs=2, metavar=("PITCH", "YAW"),
+                   help="--excite: rms torques on C_theta and C_delta in N*m (default 6 3)")
+    p.add_argument("--excite-band", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                   help="--excite: frequency band in Hz (default 0.3 4)")
+    p.add_argument("--excite-window", type=float, nargs=2, metavar=("T0", "T1"),
+                   help="--excite: on from T0 to T1 s of ride time (default 8 to min(39.5, duration))")
+    p.add_argument("--excite-seed", type=int, metavar="N", help="--excite: seed of the excitation noise (default 0)")
     add_controller_options(p)
     add_vehicle_options(p)
+
+
+def excitation(args: argparse.Namespace):
+    """The --excite options' :class:`~replay.identify.Excitation` (validated), or None."""
+    given = [flag for flag in ("excite_torque", "excite_band", "excite_window", "excite_seed")
+             if getattr(args, flag) is not None]
+    if not args.excite:
+        if given:
+            raise ConfigError(f"--{given[0].replace('_', '-')} needs --excite")
+        return None
+    from replay.identify import Excitation
+
+    default = Excitation()
+    start, stop = args.excite_window or (default.start_s, min(default.stop_s, args.duration))
+    if not 0.0 <= start < stop <= args.duration:
+        raise ConfigError(f"--excite-window must satisfy 0 <= T0 < T1 <= --duration ({args.duration:g} s), "
+                          f"got {start:g} {stop:g}")
+    pitch, yaw = args.excite_torque or (default.pitch_torque_rms, default.yaw_torque_rms)
+    return Excitation(pitch_torque_rms=pitch, yaw_torque_rms=yaw, band_hz=tuple(args.excite_band or default.band_hz),
+                      start_s=start, stop_s=stop, seed=args.excite_seed or 0)
 
 
 def open_backend(args: argparse.Namespace, rate_hz: float):
@@ -65,6 +96,10 @@ def print_summary(summary: dict) -> None:
     if "log" in summary:
         log = summary["log"]
         print(f"log: {log['path']}, {log['messages']} messages, {log['drops']} dropped, {log['errors']} write errors")
+    if "excitation" in summary:
+        e = summary["excitation"]
+        print(f"excitation: {e['pitch_torque_rms']:g} N*m rms pitch, {e['yaw_torque_rms']:g} N*m rms yaw, "
+              f"{e['band_hz'][0]:g}-{e['band_hz'][1]:g} Hz, {e['start_s']:g}-{e['stop_s']:g} s, seed {e['seed']}")
     print("faults: " + ("; ".join(summary["faults"]) if summary["faults"] else "none"))
 
 
@@ -88,13 +123,20 @@ def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.duration <= 86400.0:
         raise ConfigError(f"--duration must be between 0 and 86400 s, got {args.duration}")
     config = controller_config(args)
-    pipeline = Pipeline(config)
+    excite = excitation(args)
+    if excite is None:
+        pipeline = Pipeline(config)
+    else:
+        from replay.identify import ExcitedPipeline
+
+        pipeline = ExcitedPipeline(config, excite)
     show_status = sys.stderr.isatty() if args.status is None else args.status
     recorder = None
     with open_backend(args, config.rate_hz) as hal:
         if args.out:  # every error of the log's path comes here, before the motors are armed
-            recorder = Recorder(args.out, {"config": config, "devices": pipeline.devices,
-                                           "scenario": scenario_description(args, config)}, force=args.force,
+            recorder = Recorder(args.out, {"config": pipeline.config, "devices": pipeline.devices,
+                                           "scenario": scenario_description(args, config),
+                                           **({"excitation": excite} if excite else {})}, force=args.force,
                                 lossless=args.fast)  # simulated time may wait for the disk; a vehicle never
         loop = RideLoop(hal, pipeline, recorder, _status_writer if show_status else None,
                         disarm_on_log_error=args.on_log_error == "disarm")
@@ -108,6 +150,8 @@ def run(args: argparse.Namespace) -> int:
                 recorder.close()
     if show_status:
         sys.stderr.write("\n")
+    if excite is not None:
+        summary["excitation"] = excite.to_dict()
     if recorder is not None:
         summary["log"] = {"path": args.out, "drops": recorder.drops, "errors": recorder.errors,
                           "messages": recorder.messages_written}

@@ -96,3 +96,18 @@ def test_envelope_keeps_every_extreme_of_a_long_series():
     short_t, short_y = report.envelope(t[:800], y[:800], buckets=500)
     assert np.array_equal(short_t, t[:800])
     assert np.array_equal(short_y, y[:800])
+
+
+def test_filter_runs_replayed_in_a_worker_equal_those_replayed_here(sim_ride_log):
+    ride = engine.load_ride(RideLog.open(sim_ride_log))
+    config = whatif.whatif_config(ride.config, ["pitch.omega_n=6"])
+    result = engine.replay(ride, config)
+    started = report.start_filter_runs(ride, config)
+    assert list(started) == ["lpf"]  # the Kalman run is the logged one; only the first-order one is replayed
+    in_worker, here = report.build_runs(ride, config, result, started), report.build_runs(ride, config, result)
+    assert [run.source for run in in_worker.values()] == ["log", "replay", "replay", "log"]
+    for name, run in here.items():
+        assert in_worker[name].config == run.config and in_worker[name].mode_changes == run.mode_changes
+        for field, values in run.values.items():
+            assert np.array_equal(in_worker[name].values[field], values, equal_nan=True), (name, field)
+    assert not np.array_equal(here["lpf"].values["estimate.theta"], here["kalman"].values["estimate.theta"])
