@@ -59,6 +59,19 @@ class PulseDisturbance:
         return self.constant + pulse
 
 
+@dataclass(frozen=True, eq=False)
+class SampledSignal:
+    """A signal given on the sample grid t = k·``period_s``: ``values[k]`` (the nearest
+    sample; the last one beyond the end) — e.g. a disturbance f̄(k) [N·m] reconstructed
+    from a ride log, for :func:`simulate_digital`."""
+
+    values: np.ndarray
+    period_s: float
+
+    def __call__(self, t: float) -> float:
+        return float(self.values[min(int(round(t / self.period_s)), len(self.values) - 1)])
+
+
 @dataclass(frozen=True)
 class Response:
     """Sampled closed-loop response: time [s], state x, ẋ, reference r, control u [N·m],
@@ -128,19 +141,26 @@ def simulate_continuous(reg: AdaptiveRegulator, plant: PlantChannel, reference: 
     return Response(t, ys[0], ys[1], r, u, ys[2], ys[3], ys[4])
 
 
-def simulate_digital(reg: AdaptiveRegulator, plant: PlantChannel, reference: StepProfile,
+def zero_order_hold(plant: PlantChannel, period_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Ad, bd): the exact zero-order-hold discretisation of [x, ẋ] with input u + f̄ held
+    over T = ``period_s``, X(k+1) = Ad·X(k) + bd·(u(k) + f̄(k)) (matrix exponential)."""
+    a, b = plant.matrices()
+    m = np.zeros((3, 3))
+    m[:2, :2], m[:2, 2:] = a, b
+    em = scipy.linalg.expm(m * period_s)
+    return em[:2, :2], em[:2, 2]
+
+
+def simulate_digital(reg: AdaptiveRegulator, plant: PlantChannel, reference: StepProfile | Callable[[float], float],
                      disturbance: Callable[[float], float], t_end: float, period_s: float,
                      x0: tuple[float, float] = (0.0, 0.0), derivative: str = "filtered") -> Response:
     """§4.3 at sample period T = ``period_s``: output (30)/(32), then adapt (33).
 
-    ``derivative``: "filtered" uses the sampled ẋ (a gyro for pitch); "difference" the
-    backward difference (x(k) − x(k−1))/T as printed in (30)/(32)."""
-    a, b = plant.matrices()
-    # exact zero-order-hold discretisation of [x, ẋ] with input u + f̄
-    m = np.zeros((3, 3))
-    m[:2, :2], m[:2, 2:] = a, b
-    em = scipy.linalg.expm(m * period_s)
-    ad, bd = em[:2, :2], em[:2, 2]
+    ``reference`` r(t) and ``disturbance`` f̄(t) are any functions of t [s] (a
+    :class:`StepProfile`, :class:`SampledSignal`, …). ``derivative``: "filtered" uses the
+    sampled ẋ (a gyro for pitch); "difference" the backward difference (x(k) − x(k−1))/T
+    as printed in (30)/(32)."""
+    ad, bd = zero_order_hold(plant, period_s)
     n = int(round(t_end / period_s)) + 1
     rec = np.zeros((8, n))
     xv = np.array(x0, dtype=float)
@@ -148,8 +168,8 @@ def simulate_digital(reg: AdaptiveRegulator, plant: PlantChannel, reference: Ste
     for k in range(n):
         t = k * period_s
         r = reference(t)
-        e = xv[0] - r
-        ed = xv[1] if derivative == "filtered" else (e - state.x_prev) / period_s if k else 0.0
+        e = float(xv[0]) - r  # floats, not numpy scalars: robust="sign" subtracts booleans
+        ed = float(xv[1]) if derivative == "filtered" else (e - state.x_prev) / period_s if k else 0.0
         u = reg.control(state, e, ed)
         rec[:, k] = (t, xv[0], xv[1], r, u, state.kp_hat, state.kd_hat, state.k_robust)
         state = reg.adapt(state, e, ed, period_s)

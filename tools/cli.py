@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "bench": "tools.bench_cmd",
     "replay": "tools.replay_cmd",
     "identify": "tools.identify_cmd",
+    "tune": "tools.tune_cmd",
 }
 
 
