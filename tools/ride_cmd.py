@@ -134,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
     recorder = None
     with open_backend(args, config.rate_hz) as hal:
         if args.out:  # every error of the log's path comes here, before the motors are armed
-            recorder = Recorder(args.out, {"config": pipeline.config, "devices": pipeline.devices,
+            # the rider's own configuration: an excited log's replay rebuilds the ExcitedPipeline
+            # (and its raised NIS threshold) from it and the excitation record
+            recorder = Recorder(args.out, {"config": config, "devices": pipeline.devices,
                                            "scenario": scenario_description(args, config),
                                            **({"excitation": excite} if excite else {})}, force=args.force,
                                 lossless=args.fast)  # simulated time may wait for the disk; a vehicle never

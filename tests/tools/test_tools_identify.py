@@ -91,3 +91,17 @@ def test_bad_identify_options_are_one_line_and_status_2(excited_ride_log, args, 
 ])
 def test_bad_excite_options_are_one_line_and_status_2(args, message):
     _one_line_error(htv("ride", "--duration", "10", "--fast", *args), message)
+
+
+def test_an_excited_log_stores_the_riders_own_configuration(excited_ride_log):
+    """The identification ride's raised NIS threshold is the replay's to rebuild, not the
+    configuration's: `htv tune` and the what-if start from what the rider rides."""
+    from htv_ctrl.config import ControllerConfig
+    from replay import engine
+    from replay.identify import IDENTIFICATION_NIS_THRESHOLD, ExcitedPipeline
+    from replay.logreader import RideLog
+
+    ride = engine.load_ride(RideLog.open(excited_ride_log))
+    assert ride.config == ControllerConfig()
+    assert ride.config.supervisor.nis_threshold < IDENTIFICATION_NIS_THRESHOLD
+    assert ExcitedPipeline(ride.config, ride.excitation).config.supervisor.nis_threshold == IDENTIFICATION_NIS_THRESHOLD

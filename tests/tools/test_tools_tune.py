@@ -26,6 +26,7 @@ def test_tune_writes_a_configuration_no_worse_than_the_original(tuned):
     config = ControllerConfig.load(toml)
     assert config.pitch.omega_n == doc["after"]["pitch"]["omega_n"]
     assert config.yaw.gamma == doc["after"]["yaw"]["gamma"]
+    assert config.supervisor == ControllerConfig().supervisor   # the identification ride's NIS raise stays behind
     assert (report / "tune.md").read_text().startswith("# htv tune: objective iae")
     assert (report / "tune.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
