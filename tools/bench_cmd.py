@@ -1,10 +1,13 @@
-"""Benchmarks that print numbers (and JSON): htv bench sim, htv bench loop.
+"""Benchmarks that print numbers (and JSON): htv bench sim, htv bench loop, htv bench replay.
 
 sim — the simulated vehicle's speed: simulated seconds per wall second at its plant
 rate, with no controller in the loop.
 loop — the real-time loop on the in-process simulated vehicle, paced to the wall clock,
 with recording on: latency from sample arrival to PWM written (against 10 % of T), the
 recorder's cost on the control thread, overruns and drops.
+replay — ``htv replay --check`` of a 10-minute 200 Hz simulated log (made once and kept,
+or --log), end to end and split into load, rerun and compare, as a multiple of real
+time; and the vectorised candidates' throughput (:mod:`replay.bench`).
 """
 
 from __future__ import annotations
@@ -29,10 +32,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                       help="how the loop waits for its next sample: spin (busy-wait, a core of its own; "
                            "default) or sleep")
     loop.add_argument("--json", action="store_true")
+    rep = sub.add_parser("replay", help="htv replay --check speed, as a multiple of real time")
+    rep.add_argument("--log", metavar="RIDE.mcap", help="time this log (default: a simulated one, made once)")
+    rep.add_argument("--out", metavar="RIDE.mcap",
+                     help="make (or reuse) the simulated log here (default: in the temporary directory)")
+    rep.add_argument("--seconds", type=float, default=600.0, help="length of the simulated log (default 600)")
+    rep.add_argument("--candidates", type=int, metavar="N", help="candidates of the throughput measurement")
+    rep.add_argument("--candidate-steps", type=int, metavar="N", help="cycles of the throughput measurement")
+    rep.add_argument("--json", action="store_true")
 
 
 def run(args: argparse.Namespace) -> int:
-    return {"sim": run_sim, "loop": run_loop}[args.bench](args)
+    return {"sim": run_sim, "loop": run_loop, "replay": run_replay}[args.bench](args)
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from replay.bench import bench_replay
+
+    if args.log is not None and args.out is not None:
+        raise ConfigError("give --log (a log to time) or --out (where to make one), not both")
+    result = bench_replay(args.log, args.out, seconds=args.seconds, n_candidates=args.candidates,
+                          candidate_steps=args.candidate_steps)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    made = f", made in {result['make_s']:.1f} s" if result["made_log"] else ""
+    print(f"{result['log']}: {result['cycles']} cycles, {result['log_duration_s']:.1f} s of ride{made}")
+    print(f"replay --check: {result['check_s']:.3f} s ({result['speedup']:.0f}x real time; load "
+          f"{result['load_s']:.3f} s, pipeline {result['replay_s']:.3f} s, compare {result['compare_s']:.3f} s), "
+          + ("exact" if result["exact"] else f"{result['mismatches']} MISMATCHES"))
+    if result["candidate_steps_per_s"] is None:
+        print(f"candidates: {result['candidates_note']}")
+    else:
+        c = result["candidates"]
+        print(f"candidates: {result['candidate_steps_per_s']:.3g} candidate-steps per second "
+              f"({c['n_candidates']} {c['channel']} candidates x {c['steps']} steps in {c['seconds']:.2f} s)")
+    return 0
 
 
 def run_loop(args: argparse.Namespace) -> int:

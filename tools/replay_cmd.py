@@ -68,6 +68,8 @@ def _number(x) -> str:
 
 
 _UNITS = {"c_theta": " N*m", "c_delta": " N*m"}
+#: the mode changes a what-if prints per run
+_MODES_SHOWN = 8
 
 
 def _print_whatif(w: dict) -> None:
@@ -77,8 +79,10 @@ def _print_whatif(w: dict) -> None:
     print("largest |replayed - logged|: " + ", ".join(
         f"{name} {_number(value)}{_UNITS.get(name, '')}" for name, value in w["max_abs_diff"].items()))
     for label in ("original", "replayed"):
-        modes = ", ".join(f"{m['mode']} at {m['t_s']:.3f} s (cycle {m['cycle']})" for m in w["mode_changes"][label])
-        print(f"mode changes, {label}: {modes or 'none'}")
+        changes = w["mode_changes"][label]
+        modes = ", ".join(f"{m['mode']} at {m['t_s']:.3f} s (cycle {m['cycle']})" for m in changes[:_MODES_SHOWN])
+        more = f" and {len(changes) - _MODES_SHOWN} more (--json lists them all)" if len(changes) > _MODES_SHOWN else ""
+        print(f"mode changes, {label}: {modes or 'none'}{more}")
     if w["out"] is not None:
         print(f"wrote {w['out']}: {w['messages_written']} messages (/original/htv/..., /replayed/htv/...)")
     if "report" in w:
