@@ -334,14 +334,34 @@ def _pipeline(ride: LoggedRide, config, devices):
     return ExcitedPipeline(config, ride.excitation, devices)
 
 
+def _with_logged_motion(state, logged):
+    """``state`` (a PipelineState) with the logged run's models of the vehicle's own
+    motion: the commanded axle acceleration that compensates the tilt sensor and the
+    torque the tilt observer predicts with (both carried from the previous cycle)."""
+    ctrl, ref = state.controller, logged.controller
+    return state._replace(controller=ctrl._replace(
+        accel=ref.accel, observer=ctrl.observer._replace(torque=ref.observer.torque)))
+
+
 def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | None = False) -> ReplayResult:
     """Run ``ride``'s samples through a pipeline built from ``config`` (a
     ControllerConfig) and ``devices`` (a DeviceSet) — the logged ones by default — as
     the ride loop does: filters start at the first sample, ``samples_missed`` as logged,
     Step 5 after each output.  Per-cycle results in a :class:`ReplayResult`.
     ``show_progress``: draw a bar over the cycles (None: when stderr is a terminal,
-    :mod:`replay.progress`)."""
-    pipeline = _pipeline(ride, ride.config if config is None else config, ride.devices if devices is None else devices)
+    :mod:`replay.progress`).
+
+    With a configuration or devices other than the logged ones the replay is open loop:
+    the vehicle moved as logged, so what the pipeline knows of that motion from its own
+    commands — the tilt sensor's acceleration compensation and the tilt observer's
+    torque — comes from the logged run, which a pipeline of the logged configuration
+    reruns alongside (bit for bit, as ``--check`` shows).  Without this the compensation
+    would subtract an acceleration the vehicle never had, and a changed gain would read
+    as tilt."""
+    config = ride.config if config is None else config
+    devices = ride.devices if devices is None else devices
+    pipeline = _pipeline(ride, config, devices)
+    logged = None if config == ride.config and devices == ride.devices else _pipeline(ride, ride.config, ride.devices)
     samples, missed = ride.samples, ride.samples_missed
     n = len(samples)
     rows = [None] * n
@@ -349,11 +369,15 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     events: dict[int, list[Event]] = {}
     output, advance = pipeline.output, pipeline.advance
     state = pipeline.initial_state(samples[0])
+    logged_state = logged.initial_state(samples[0]) if logged is not None else None
     previous_seq = samples[0].seq - 1
     for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
         expected[k] = (sample.seq - previous_seq - 1) & 0xFFFF
         previous_seq = sample.seq
+        if logged is not None:
+            state = _with_logged_motion(state, logged_state)
+            logged_state = logged.advance(logged_state, logged.output(logged_state, sample, missed[k]))
         out = output(state, sample, missed[k])
         state = advance(state, out)
         c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command

@@ -138,3 +138,15 @@ def test_existing_output_is_refused_without_force(sim_ride_log, replayed):
         log = RideLog.open(sim_ride_log)
         ride = engine.load_ride(log)
         whatif.write_whatif(log, ride, engine.replay(ride), ride.config, sim_ride_log, [], force=True)
+
+
+def test_an_open_loop_what_if_sees_the_vehicle_move_as_logged(sim_ride_log):
+    """A changed pitch gain changes the commands, not what the tilt sensor is compensated
+    with: the pitch estimate is the logged one bit for bit, and the vehicle stays up."""
+    ride = engine.load_ride(RideLog.open(sim_ride_log))
+    config = whatif.whatif_config(ride.config, ["pitch.omega_n=6"])
+    result = engine.replay(ride, config)
+    assert ride.config.filter.accel_compensation
+    assert result.values["estimate.theta"] == ride.values["estimate.theta"]
+    assert result.values["c_theta"] != ride.values["c_theta"]
+    assert "FALLEN" not in result.modes
