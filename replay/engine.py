@@ -40,7 +40,7 @@ COMMAND_FIELDS: tuple[str, ...] = (
     "c_theta", "c_delta", "c_left", "c_right", "omega_left", "omega_right",
     "duty_left_requested", "duty_right_requested", "duty_left", "duty_right", "brake",
     "flags_left", "flags_right", "seq", "finite")
-_ESTIMATE_KEYS = ("theta", "omega", "gyro_bias", "nis", "delta", "delta_dot")
+_ESTIMATE_KEYS = ("theta", "omega", "gyro_bias", "nis", "delta", "delta_dot", "accel_compensation", "observer_torque")
 _REGULATOR_KEYS = ("kp_hat", "kd_hat", "k_robust", "s")
 #: every per-cycle value compared, in the order a first mismatch is looked for within a
 #: cycle: the command, then the filter's estimates (/htv/estimate) and the regulators'
@@ -280,8 +280,11 @@ def load_ride(log: RideLog) -> LoggedRide:
     docstring): the channels are read whole and decoded channel by channel.  Raises
     :class:`~htv_ctrl.errors.LogFormatError` (one line, on the first message at fault in
     file order) for a log without a complete cycle, with missing fields or messages, or
-    whose cycles are not consecutive."""
+    whose cycles are not consecutive, or of an older format than this htv replays."""
     path = str(log.path)
+    if log.format_version < lf.FORMAT_VERSION:
+        raise LogFormatError(f"ride log {path} has log format version {log.format_version}: a replay needs version "
+                             f"{lf.FORMAT_VERSION} (docs/log-format.md); record the ride again")
     try:
         config, devices = log.controller_config(), log.device_set()
     except ConfigError as err:
@@ -334,13 +337,13 @@ def _pipeline(ride: LoggedRide, config, devices):
     return ExcitedPipeline(config, ride.excitation, devices)
 
 
-def _with_logged_motion(state, logged):
+def _with_logged_motion(state, accel: float, torque: float):
     """``state`` (a PipelineState) with the logged run's models of the vehicle's own
-    motion: the commanded axle acceleration that compensates the tilt sensor and the
-    torque the tilt observer predicts with (both carried from the previous cycle)."""
-    ctrl, ref = state.controller, logged.controller
-    return state._replace(controller=ctrl._replace(
-        accel=ref.accel, observer=ctrl.observer._replace(torque=ref.observer.torque)))
+    motion carried from the previous cycle: the commanded axle acceleration ``accel``
+    [m/s²] that compensates the tilt sensor and the torque ``torque`` [N·m] the tilt
+    observer predicts with (``/htv/estimate``'s ``accel_compensation``, ``observer_torque``)."""
+    ctrl = state.controller
+    return state._replace(controller=ctrl._replace(accel=accel, observer=ctrl.observer._replace(torque=torque)))
 
 
 def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | None = False) -> ReplayResult:
@@ -354,14 +357,15 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     With a configuration or devices other than the logged ones the replay is open loop:
     the vehicle moved as logged, so what the pipeline knows of that motion from its own
     commands — the tilt sensor's acceleration compensation and the tilt observer's
-    torque — comes from the logged run, which a pipeline of the logged configuration
-    reruns alongside (bit for bit, as ``--check`` shows).  Without this the compensation
-    would subtract an acceleration the vehicle never had, and a changed gain would read
-    as tilt."""
+    torque, carried from cycle to cycle — is the logged run's.  Without this the
+    compensation would subtract an acceleration the vehicle never had, and a changed
+    gain would read as tilt."""
     config = ride.config if config is None else config
     devices = ride.devices if devices is None else devices
     pipeline = _pipeline(ride, config, devices)
-    logged = None if config == ride.config and devices == ride.devices else _pipeline(ride, ride.config, ride.devices)
+    open_loop = config != ride.config or devices != ride.devices
+    logged_accel = ride.values["estimate.accel_compensation"]
+    logged_torque = ride.values["estimate.observer_torque"]
     samples, missed = ride.samples, ride.samples_missed
     n = len(samples)
     rows = [None] * n
@@ -369,15 +373,13 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     events: dict[int, list[Event]] = {}
     output, advance = pipeline.output, pipeline.advance
     state = pipeline.initial_state(samples[0])
-    logged_state = logged.initial_state(samples[0]) if logged is not None else None
     previous_seq = samples[0].seq - 1
     for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
         expected[k] = (sample.seq - previous_seq - 1) & 0xFFFF
         previous_seq = sample.seq
-        if logged is not None:
-            state = _with_logged_motion(state, logged_state)
-            logged_state = logged.advance(logged_state, logged.output(logged_state, sample, missed[k]))
+        if open_loop and k:
+            state = _with_logged_motion(state, logged_accel[k - 1], logged_torque[k - 1])
         out = output(state, sample, missed[k])
         state = advance(state, out)
         c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command
@@ -385,7 +387,7 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
         rows[k] = (c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right, c.duty_left,
                    c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right, cmd.seq,
                    c.finite, c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
-                   p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw)
+                   state.controller.accel, state.controller.observer.torque, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw)
         modes[k] = d.mode.name
         fault_flags[k] = out.supervisor_state.faults
         if d.events:

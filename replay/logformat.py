@@ -36,7 +36,7 @@ from orjson import loads as _loads  # the same values as json (floats correctly 
 from htv_ctrl.errors import ConfigError, LogFormatError
 
 #: version of this log format (see the module docstring for when it changes)
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 #: the MCAP header's profile
 PROFILE = "htv"
 #: the MCAP indexes a ride log carries: chunk, metadata and attachment indexes, no message
@@ -170,7 +170,11 @@ _ESTIMATE = _message_schema("htv.Estimate", "the filter's estimates (Step 1)", {
     "nis": _number("normalised innovation squared of the tilt update [1] (the Kalman χ² test); "
                    "NaN where there is none (first-order filters, tilt flagged)"),
     "delta": _number("yaw error δ used by the yaw law [rad]"),
-    "delta_dot": _number("yaw error rate δ̇ used by the yaw law [rad/s]")})
+    "delta_dot": _number("yaw error rate δ̇ used by the yaw law [rad/s]"),
+    "accel_compensation": _number("axle acceleration v̇ commanded by (34)/(35), carried to the next cycle: what "
+                                  "the tilt sensor's reading is compensated with (filter.accel_compensation) [m/s²]"),
+    "observer_torque": _number("pitch torque Cθ carried to the next cycle: the tilt observer's prediction "
+                               "input [N·m] (0 while disengaged)")})
 
 _REGULATOR = _message_schema("htv.Regulators", "regulator internals of both channels (6)/(17), (31)/(33)", {
     "pitch": _regulator("pitch", "θ", "rad·s²", "N·m/rad", "N·m·s/rad"),

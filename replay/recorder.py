@@ -110,6 +110,7 @@ _CYCLE, _CycleRecord = _layout(
     ("gyro_value", "d"), ("gyro_flags", "q"), ("tilt_value", "d"), ("tilt_flags", "q"),
     ("pot_value", "d"), ("pot_flags", "q"), ("battery_value", "d"), ("battery_flags", "q"),
     ("theta", "d"), ("omega", "d"), ("gyro_bias", "d"), ("nis", "d"), ("delta", "d"), ("delta_dot", "d"),
+    ("accel_compensation", "d"), ("observer_torque", "d"),
     ("pitch_kp_hat", "d"), ("pitch_kd_hat", "d"), ("pitch_k_robust", "d"), ("s_pitch", "d"),
     ("yaw_kp_hat", "d"), ("yaw_kd_hat", "d"), ("yaw_k_robust", "d"), ("s_yaw", "d"),
     ("c_theta", "d"), ("c_delta", "d"), ("c_left", "d"), ("c_right", "d"), ("omega_left", "d"),
@@ -307,8 +308,8 @@ class Recorder:
         c = out.cycle
         b = out.bridge
         cmd = out.command  # the duties handed to the HAL (an identification ride's excitation included)
-        p = state.controller.pitch
-        y = state.controller.yaw
+        ctl = state.controller
+        p, y = ctl.pitch, ctl.yaw
         try:
             data = _pack_cycle(
                 _KIND_CYCLE, _CYCLE_SIZE, self.drops, t_ns, self._cycles,
@@ -316,7 +317,7 @@ class Recorder:
                 sample.t_ns, sample.seq, sample.gyro, sample.tilt, sample.pot, sample.battery, sample.status,
                 samples_missed, r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags,
                 r.battery.value, r.battery.flags,
-                c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
+                c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot, ctl.accel, ctl.observer.torque,
                 p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
                 c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right,
                 c.duty_left, c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right,
@@ -544,7 +545,8 @@ def _cycle_messages(r) -> tuple:
                                  "pot": {"value": r.pot_value, "flags": r.pot_flags},
                                  "battery": {"value": r.battery_value, "flags": r.battery_flags}}),
         (lf.TOPIC_ESTIMATE, {"theta": r.theta, "omega": r.omega, "gyro_bias": r.gyro_bias, "nis": r.nis,
-                             "delta": r.delta, "delta_dot": r.delta_dot}),
+                             "delta": r.delta, "delta_dot": r.delta_dot, "accel_compensation": r.accel_compensation,
+                             "observer_torque": r.observer_torque}),
         (lf.TOPIC_REGULATOR, {"pitch": {"kp_hat": r.pitch_kp_hat, "kd_hat": r.pitch_kd_hat,
                                         "k_robust": r.pitch_k_robust, "s": r.s_pitch},
                               "yaw": {"kp_hat": r.yaw_kp_hat, "kd_hat": r.yaw_kd_hat,

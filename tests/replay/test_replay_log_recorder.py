@@ -137,7 +137,9 @@ def expected_messages(sample, out, state, timing, missed, cycle: int) -> dict:
         lf.TOPIC_MEASUREMENTS: {name: {"value": getattr(r, name).value, "flags": getattr(r, name).flags}
                                 for name in ("gyro", "tilt", "pot", "battery")},
         lf.TOPIC_ESTIMATE: {"theta": c.theta, "omega": c.omega, "gyro_bias": c.gyro_bias, "nis": c.nis,
-                            "delta": c.delta, "delta_dot": c.delta_dot},
+                            "delta": c.delta, "delta_dot": c.delta_dot,
+                            "accel_compensation": state.controller.accel,
+                            "observer_torque": state.controller.observer.torque},
         lf.TOPIC_REGULATOR: {"pitch": {"kp_hat": p.kp_hat, "kd_hat": p.kd_hat, "k_robust": p.k_robust, "s": c.s_pitch},
                              "yaw": {"kp_hat": y.kp_hat, "kd_hat": y.kd_hat, "k_robust": y.k_robust, "s": c.s_yaw}},
         lf.TOPIC_COMMAND: {"c_theta": c.c_theta, "c_delta": c.c_delta, "c_left": c.c_left, "c_right": c.c_right,

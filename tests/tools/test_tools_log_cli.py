@@ -40,7 +40,7 @@ def test_inspect_prints_the_summary(logs):
     done = htv("inspect", logs / "ride.mcap")
     assert done.returncode == 0, done.stderr
     out = done.stdout
-    assert "htv ride log format 1" in out and "duration 5.000 s" in out
+    assert f"htv ride log format {lf.FORMAT_VERSION}" in out and "duration 5.000 s" in out
     assert re.search(r"/htv/sample +1000 +200\.0 Hz", out)
     assert "0 gaps > 1.5 periods" in out and "deadline overruns: 10" in out and "recorder drops: 0" in out
     assert "WARNING supervisor: tilt sensor disconnected" in out and "running (armed)" in out

@@ -113,6 +113,15 @@ def test_a_newer_format_version_is_refused(logs, tmp_path):
     bad(htv("replay", str(newer), "--check"), "newer", str(logformat.FORMAT_VERSION + 1))
 
 
+def test_an_older_format_version_is_refused_by_replay_and_read_by_inspect(logs, tmp_path):
+    path, _ = logs["kalman85"]
+    older = tmp_path / "older.mcap"
+    rewrite(path, older, metadata=lambda name, data: {**data, "format_version": "1"}
+            if name == logformat.META_FORMAT else data)
+    bad(htv("replay", str(older), "--check"), "version 1", "record the ride again")
+    assert htv("inspect", str(older)).returncode == 0
+
+
 def test_a_missing_channel_is_refused(logs, tmp_path):
     path, _ = logs["kalman85"]
     missing = tmp_path / "missing.mcap"
