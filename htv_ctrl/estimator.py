@@ -1,7 +1,8 @@
 """Pitch state estimation for the controller cycle: (θP, ωP) from tilt sensor and gyro.
 
 Two estimators with one interface — ``initial_state(theta0)`` and
-``step(state, theta_tilt, omega_gyro, tilt_ok, gyro_ok) -> (state, PitchEstimate)``:
+``step(state, theta_tilt, omega_gyro, tilt_ok, gyro_ok) -> (state, estimate)``, the
+estimate having :class:`PitchEstimate`'s fields ``theta``, ``omega``, ``bias``, ``nis``:
 
 * :class:`FirstOrderEstimator` — the paper's two first-order filters (§4.1.2), one on
   the tilt sensor's θP and one on the gyro's ωP.  With one sensor flagged bad it

@@ -45,7 +45,7 @@ arrays :meth:`RideArrays.from_log`, the excitation from the log's ``htv.excitati
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Sequence
 
 import numpy as np
@@ -257,9 +257,7 @@ class Excitation:
 
     def to_dict(self) -> dict:
         """Plain JSON data (the ride log's ``htv.excitation`` record); :meth:`from_dict` reverses it."""
-        return {"pitch_torque_rms": self.pitch_torque_rms, "yaw_torque_rms": self.yaw_torque_rms,
-                "band_hz": list(self.band_hz), "start_s": self.start_s, "stop_s": self.stop_s,
-                "ramp_s": self.ramp_s, "seed": self.seed}
+        return {**asdict(self), "band_hz": list(self.band_hz)}
 
     @classmethod
     def from_dict(cls, data: dict) -> "Excitation":
