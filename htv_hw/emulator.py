@@ -87,12 +87,17 @@ class McuEmulator:
             pass
         return False
 
-    def _service(self) -> bool:
-        """Read the link, apply commands, enforce the watchdog; True if a command came."""
-        now = time.monotonic()
+    def _receive(self, now: float) -> bool:
+        """Handle every host message waiting on the link; True if a duty command came."""
         got_cmd = False
         for msg in self.link.poll():
             got_cmd |= self._handle(msg, now)
+        return got_cmd
+
+    def _service(self) -> bool:
+        """Read the link, apply commands, enforce the watchdog; True if a command came."""
+        now = time.monotonic()
+        got_cmd = self._receive(now)
         if now - self._last_rx > self.watchdog_s:
             if not self._tripped:
                 self.watchdog_trips += 1
@@ -122,6 +127,16 @@ class McuEmulator:
         elif fate != "drop":
             self.link.send_sample(sample)
         return sample
+
+    def wait_until_armed(self, timeout_s: float) -> bool:
+        """Service the link until the host's ARM request has arrived or ``timeout_s`` [s]
+        have passed; True when armed.  Over a slow link (slcan on a pty) a request sent
+        just before :meth:`serve` starts can otherwise land after the first sample."""
+        deadline = time.monotonic() + timeout_s
+        while not self.armed and time.monotonic() < deadline:
+            self._receive(time.monotonic())
+            time.sleep(0.0002)
+        return self.armed
 
     def stop(self) -> None:
         """Make :meth:`serve` return after the sample it is serving (from another thread)."""

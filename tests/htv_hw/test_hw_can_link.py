@@ -72,7 +72,11 @@ def transport(request):
     link.close()
 
 
-def run_emulator(emulator, samples):
+def run_emulator(emulator, samples, armed=False):
+    """Serve ``samples`` samples on a thread; with ``armed``, first wait until the host's
+    ARM request has reached the emulator, so every sample carries the ARMED status."""
+    if armed:
+        assert emulator.wait_until_armed(timeout_s=2.0)
     thread = threading.Thread(target=emulator.serve, kwargs={"max_samples": samples},
                               daemon=True)
     thread.start()
@@ -90,8 +94,7 @@ def test_samples_up_and_commands_down_in_lockstep(transport):
     emulator = McuEmulator(vehicle, link, watchdog_s=1.0, lockstep=True)
     n = 40
     hal.arm()
-    time.sleep(0.2)  # let the ARM frame cross the (slcan) pty before the first sample is sent
-    thread = run_emulator(emulator, n)
+    thread = run_emulator(emulator, n, armed=True)
     received, commands = [], []
     for k in range(n):
         received.append(hal.read(timeout_s=2.0))
@@ -126,7 +129,7 @@ def test_watchdog_trips_when_the_host_stops_sending(transport):
     vehicle = ScriptedVehicle(first_seq=0)
     emulator = McuEmulator(vehicle, link, watchdog_s=0.1)
     hal.arm()
-    thread = run_emulator(emulator, 100)
+    thread = run_emulator(emulator, 100, armed=True)
     statuses = []
     for k in range(100):
         s = hal.read(timeout_s=2.0)
@@ -153,7 +156,7 @@ def test_heartbeat_holds_off_the_watchdog(transport):
     emulator = McuEmulator(ScriptedVehicle(first_seq=0), link, watchdog_s=0.1)
     hal.arm()
     hal.write(PwmCommand(0, 0.25, 0.25))
-    thread = run_emulator(emulator, 40)
+    thread = run_emulator(emulator, 40, armed=True)
     statuses = []
     for _ in range(40):
         statuses.append(hal.read(timeout_s=2.0).status)
