@@ -35,7 +35,7 @@ so the output of cycle k uses the gains adapted at the end of cycle k − 1.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -153,6 +153,10 @@ class AdaptiveRegulator:
     k_robust_max: float = 0.0
     leakage: float = 0.0
     dead_zone: float = 0.0
+    p12: float = field(init=False, repr=False)          # P of (12), from __post_init__
+    p22: float = field(init=False, repr=False)
+    kp_matched: float = field(init=False, repr=False)   # model-matching gains (8)
+    kd_matched: float = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         check_signs(self.channel, self.plant.b, self.gamma, self.gamma_robust)

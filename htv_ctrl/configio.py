@@ -18,13 +18,16 @@ import tomllib
 import types
 import typing
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import tomli_w
 
 from htv_ctrl.errors import ConfigError
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def bounds(lo: float, hi: float, unit: str, doc: str, exclusive: bool = False) -> dict:
@@ -137,7 +140,7 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: Any = No
         key = f"{path}{name}"
         value = data[name]
         tp = hints[name]
-        if dataclasses.is_dataclass(tp):
+        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
             kwargs[name] = from_dict(tp, value, key + ".", default)
         else:
             kwargs[name] = _coerce(value, tp, key)

@@ -24,7 +24,7 @@ output did not reach the motors.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -148,7 +148,7 @@ class ControllerState(NamedTuple):
     acceleration they command [m/s²] (for the tilt sensor's compensation), and the
     gyro-lost observer's state."""
 
-    estimator: object
+    estimator: Any   # FirstOrderState or TiltGyroState, by the filter kind
     delta_rate: DerivativeState
     pitch: RegulatorState
     yaw: RegulatorState
@@ -185,7 +185,7 @@ class CycleOutput(NamedTuple):
     duty_right: float
     accel: float
     finite: bool
-    estimator: object
+    estimator: Any   # FirstOrderState or TiltGyroState, by the filter kind
     delta_rate: DerivativeState
     theta_ref: float
     steering: bool
@@ -204,8 +204,8 @@ def build_regulator(channel: str, cfg: RegulatorConfig, config: ControllerConfig
                                  robust="off")
     return AdaptiveRegulator(
         channel, plant, cfg.omega_n, cfg.xi, cfg.gamma, cfg.gamma_robust,
-        kp0 if cfg.kp_init == "matched" else cfg.kp_init,
-        kd0 if cfg.kd_init == "matched" else cfg.kd_init,
+        kp0 if cfg.kp_init == "matched" else float(cfg.kp_init),
+        kd0 if cfg.kd_init == "matched" else float(cfg.kd_init),
         k_robust_init=cfg.k_robust_init, robust=cfg.robust, tanh_a=cfg.tanh_a, tanh_b=cfg.tanh_b,
         tanh_cap=cfg.tanh_cap, projection_ratio=cfg.projection_ratio, k_robust_max=cfg.k_robust_max,
         leakage=cfg.leakage, dead_zone=cfg.dead_zone)
@@ -218,6 +218,7 @@ class Controller:
         self.config = config
         self.period_s = config.period_s
         f = config.filter
+        self.estimator: FirstOrderEstimator | KalmanEstimator
         if f.kind == "kalman":
             self.estimator = KalmanEstimator(TiltGyroKalman(config.rate_hz, f.q_theta, f.q_bias, f.r_tilt))
         else:

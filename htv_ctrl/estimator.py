@@ -15,7 +15,7 @@ estimate having :class:`PitchEstimate`'s fields ``theta``, ``omega``, ``bias``, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 from htv_ctrl.errors import DeviceFault
@@ -57,6 +57,9 @@ class FirstOrderEstimator:
     theta_cutoff_hz: float
     omega_cutoff_hz: float
     rate_hz: float
+    theta_lpf: FirstOrderLowPass = field(init=False, repr=False)
+    omega_lpf: FirstOrderLowPass = field(init=False, repr=False)
+    tilt_rate: DerivativeFilter = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "theta_lpf", FirstOrderLowPass(self.theta_cutoff_hz, self.rate_hz))

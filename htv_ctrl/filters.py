@@ -163,7 +163,7 @@ class DerivativeFilter:
         difference = (x - state.x_prev) * self.rate_hz
         if self.lowpass is None:
             return DerivativeState(x, None), difference
-        lp, rate = self.lowpass.step(state.lowpass, difference)
+        lp, rate = self.lowpass.step(state.lowpass, difference)  # type: ignore[arg-type]  # set with lowpass
         return DerivativeState(x, lp), rate
 
 
