@@ -60,7 +60,14 @@ def _describe(tp: Any) -> str:
 
 
 def _coerce(value: Any, tp: Any, key: str) -> Any:
-    """``value`` as type ``tp`` (float, int, bool, str, or a union of them), or ConfigError."""
+    """``value`` as type ``tp`` (float, int, bool, str, a union of them, or a fixed-length
+    tuple of them, given as a TOML array), or ConfigError."""
+    if typing.get_origin(tp) is tuple:
+        items = typing.get_args(tp)
+        if not (isinstance(value, (list, tuple)) and len(value) == len(items)):
+            raise ConfigError(f"{key} must be {len(items)} values [{', '.join(map(_describe, items))}], "
+                              f"got {value!r}")
+        return tuple(_coerce(v, item, f"{key}[{i}]") for i, (v, item) in enumerate(zip(value, items)))
     options = typing.get_args(tp) if typing.get_origin(tp) in (typing.Union, types.UnionType) else (tp,)
     for option in options:
         if option is float and isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -80,7 +87,7 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
 
 def _check_field(f: dataclasses.Field, value: Any, key: str) -> None:
     meta = f.metadata
-    if isinstance(value, float) and not math.isfinite(value):
+    if any(isinstance(v, float) and not math.isfinite(v) for v in (value if isinstance(value, tuple) else (value,))):
         raise ConfigError(f"{key} must be a finite number, got {value}")
     if "choices" in meta and isinstance(value, str) and value not in meta["choices"]:
         raise ConfigError(f"{key} must be one of {', '.join(map(str, meta['choices']))}, got {value!r}")

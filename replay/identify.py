@@ -45,8 +45,8 @@ arrays :meth:`RideArrays.from_log`, the excitation from the log's ``htv.excitati
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
-from typing import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from typing import ClassVar, Sequence
 
 import numpy as np
 import scipy.optimize
@@ -54,8 +54,8 @@ import scipy.signal
 import scipy.stats
 from scipy.interpolate import BSpline
 
+from htv_ctrl import configio
 from htv_ctrl.config import ControllerConfig
-from htv_ctrl.configio import is_finite_number
 from htv_ctrl.errors import ConfigError, HtvError
 from htv_ctrl.metrics import control_effort, iae
 from htv_ctrl.model import G, Chassis, PlantChannel, Rider, linearise, rider_preset, vehicle_params
@@ -236,23 +236,26 @@ class Excitation:
     frequencies.  It waits 8 s for the vehicle to set off (excited from rest, it can
     topple) and stops at 39.5 s, before the lean-and-turn scenario's stop."""
 
-    pitch_torque_rms: float = 6.0
-    yaw_torque_rms: float = 3.0
-    band_hz: tuple[float, float] = (0.3, 4.0)
-    start_s: float = 8.0
-    stop_s: float = 39.5
-    ramp_s: float = 0.5
-    seed: int = 0
+    SECTION: ClassVar[str] = "excitation"
+
+    pitch_torque_rms: float = field(default=6.0, metadata={"min": 0.0, "unit": "N·m", "doc": "rms torque on Cθ"})
+    yaw_torque_rms: float = field(default=3.0, metadata={"min": 0.0, "unit": "N·m", "doc": "rms torque on Cδ"})
+    band_hz: tuple[float, float] = field(default=(0.3, 4.0), metadata={"unit": "Hz", "doc": "band-pass (low, high)"})
+    start_s: float = field(default=8.0, metadata={"min": 0.0, "unit": "s", "doc": "on from (ride time)"})
+    stop_s: float = field(default=39.5, metadata={"unit": "s", "doc": "off at (ride time)"})
+    ramp_s: float = field(default=0.5, metadata={"min": 0.0, "unit": "s", "doc": "raised-cosine ramp at each end"})
+    seed: int = field(default=0, metadata={"doc": "seed of the Gaussian noise"})
 
     def __post_init__(self) -> None:
+        configio.validate(self, f"{self.SECTION}.")
+
+    def check(self, path: str) -> None:
+        """The band is 0 < low < high, and the excitation outlasts its two ramps."""
         low, high = self.band_hz
         if not 0 < low < high:
-            raise ConfigError(f"excitation band_hz must satisfy 0 < low < high, got {self.band_hz}")
-        for name in ("pitch_torque_rms", "yaw_torque_rms", "ramp_s", "start_s"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"excitation {name} must be >= 0, got {getattr(self, name)}")
+            raise ConfigError(f"{path}.band_hz must satisfy 0 < low < high, got {self.band_hz}")
         if not self.stop_s - self.start_s > 2.0 * self.ramp_s:
-            raise ConfigError(f"excitation must run longer than its two ramps, got {self.start_s:g}..{self.stop_s:g} s "
+            raise ConfigError(f"{path} must run longer than its two ramps, got {self.start_s:g}..{self.stop_s:g} s "
                               f"with ramp_s {self.ramp_s:g}")
 
     def to_dict(self) -> dict:
@@ -262,28 +265,8 @@ class Excitation:
     @classmethod
     def from_dict(cls, data: dict) -> "Excitation":
         """From :meth:`to_dict`'s form (missing keys take the defaults); ConfigError naming
-        the key for an unknown key or a value of the wrong type."""
-        if not isinstance(data, dict):
-            raise ConfigError(f"excitation must be a table, got {data!r}")
-        names = [f.name for f in fields(cls)]
-        unknown = sorted(set(data) - set(names))
-        if unknown:
-            raise ConfigError(f"unknown excitation key {unknown[0]} (known: {', '.join(names)})")
-        kwargs = {}
-        for name, value in data.items():
-            if name == "seed":
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise ConfigError(f"excitation seed must be an integer, got {value!r}")
-                kwargs[name] = value
-            elif name == "band_hz":
-                if not (isinstance(value, (list, tuple)) and len(value) == 2 and all(map(is_finite_number, value))):
-                    raise ConfigError(f"excitation band_hz must be two numbers [low, high] in Hz, got {value!r}")
-                kwargs[name] = (float(value[0]), float(value[1]))
-            else:
-                if not is_finite_number(value):
-                    raise ConfigError(f"excitation {name} must be a finite number, got {value!r}")
-                kwargs[name] = float(value)
-        return cls(**kwargs)
+        the key for an unknown key or a bad value (:func:`htv_ctrl.configio.from_dict`)."""
+        return configio.from_dict(cls, data, f"{cls.SECTION}.")
 
     @property
     def window(self) -> tuple[float, float]:

@@ -154,10 +154,13 @@ def test_an_invalid_excitation_record_is_a_log_format_error(excited, tmp_path):
 
 
 @pytest.mark.parametrize("data,message", [
-    ({"seed": 1.5}, "seed must be an integer"),
-    ({"band_hz": [1.0]}, "band_hz must be two numbers"),
-    ({"pitch_torque_rms": "6"}, "pitch_torque_rms must be a finite number"),
-    ({"stop": 30.0}, "unknown excitation key stop"),
+    ({"seed": 1.5}, r"excitation.seed must be int, got 1.5"),
+    ({"band_hz": [1.0]}, r"excitation.band_hz must be 2 values \[float, float\], got \[1.0\]"),
+    ({"band_hz": [1.0, "4"]}, r"excitation.band_hz\[1\] must be float, got '4'"),
+    ({"band_hz": [1.0, float("inf")]}, r"excitation.band_hz must be a finite number"),
+    ({"pitch_torque_rms": "6"}, "excitation.pitch_torque_rms must be float"),
+    ({"ramp_s": -1.0}, "excitation.ramp_s must be >= 0.0"),
+    ({"stop": 30.0}, "unknown config key excitation.stop"),
     ([], "excitation must be a table"),
 ])
 def test_bad_excitation_data_is_refused(data, message):
