@@ -263,8 +263,8 @@ def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_posi
 @contextmanager
 def _collector_paused():
     """The cyclic garbage collector off, and back on after: building a long log's
-    millions of acyclic messages and rows, it would traverse them again and again
-    (40 % of the load time)."""
+    millions of acyclic messages and rows, or replaying its cycles next to them, it would
+    traverse them again and again (40 % of the load time, 5 % of a replay's)."""
     enabled = gc.isenabled()
     gc.disable()
     try:
@@ -337,15 +337,36 @@ def _pipeline(ride: LoggedRide, config, devices):
     return ExcitedPipeline(config, ride.excitation, devices)
 
 
-def _with_logged_motion(state, accel: float, torque: float):
-    """``state`` (a PipelineState) with the logged run's models of the vehicle's own
-    motion carried from the previous cycle: the commanded axle acceleration ``accel``
-    [m/s²] that compensates the tilt sensor and the torque ``torque`` [N·m] the tilt
-    observer predicts with (``/htv/estimate``'s ``accel_compensation``, ``observer_torque``)."""
-    ctrl = state.controller
-    return state._replace(controller=ctrl._replace(accel=accel, observer=ctrl.observer._replace(torque=torque)))
+_new_tuple = tuple.__new__
 
 
+def _logged_motion_setter(state):
+    """A function ``(state, accel, torque) -> state`` for PipelineStates of the types of
+    ``state``: the state with the logged run's models of the vehicle's own motion carried
+    from the previous cycle: the commanded axle acceleration ``accel`` [m/s²] that
+    compensates the tilt sensor and the torque ``torque`` [N·m] the tilt observer
+    predicts with (``/htv/estimate``'s ``accel_compensation``, ``observer_torque``).  The
+    three NamedTuples are rebuilt by field position (``tuple.__new__``): the values
+    ``_replace`` gives, at a third of its cost, on every cycle of an open-loop replay."""
+    state_type, ctrl_type = type(state), type(state.controller)
+    observer_type = type(state.controller.observer)
+    at_ctrl = state_type._fields.index("controller")
+    at_accel, at_observer = ctrl_type._fields.index("accel"), ctrl_type._fields.index("observer")
+    at_torque = observer_type._fields.index("torque")
+
+    def with_logged_motion(state, accel: float, torque: float):
+        state = list(state)
+        ctrl = list(state[at_ctrl])
+        observer = list(ctrl[at_observer])
+        observer[at_torque] = torque
+        ctrl[at_accel], ctrl[at_observer] = accel, _new_tuple(observer_type, observer)
+        state[at_ctrl] = _new_tuple(ctrl_type, ctrl)
+        return _new_tuple(state_type, state)
+
+    return with_logged_motion
+
+
+@_collector_paused()
 def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | None = False) -> ReplayResult:
     """Run ``ride``'s samples through a pipeline built from ``config`` (a
     ControllerConfig) and ``devices`` (a DeviceSet) — the logged ones by default — as
@@ -375,13 +396,14 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     events: dict[int, list[Event]] = {}
     output, advance = pipeline.output, pipeline.advance
     state = pipeline.initial_state(samples[0])
+    with_logged_motion = _logged_motion_setter(state)
     previous_seq = samples[0].seq - 1
     for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
         expected[k] = (sample.seq - previous_seq - 1) & 0xFFFF
         previous_seq = sample.seq
         if open_loop and k:
-            state = _with_logged_motion(state, logged_accel[k - 1], logged_torque[k - 1])
+            state = with_logged_motion(state, logged_accel[k - 1], logged_torque[k - 1])
         out = output(state, sample, missed[k])
         state = advance(state, out)
         c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command
@@ -403,13 +425,25 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
 
 # -- comparing ----------------------------------------------------------------------------
 def abs_diff(a, b) -> float | None:
-    """|a − b| for numbers (inf where exactly one is NaN); None for other values."""
+    """:func:`largest_abs_diff` of two numbers; None for other values."""
     if not (isinstance(a, (int, float)) and isinstance(b, (int, float))):
         return None
-    a, b = float(a), float(b)
-    if a != a or b != b:
-        return 0.0 if (a != a and b != b) else math.inf
-    return abs(a - b) if a != b else 0.0
+    return largest_abs_diff((a,), (b,))
+
+
+def largest_abs_diff(a, b) -> float:
+    """The largest |a − b| over two equally long columns of numbers, at once (numpy):
+    0 where they are equal or both NaN, inf where exactly one is NaN; 0 for empty
+    columns."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.size == 0:
+        return 0.0
+    with np.errstate(invalid="ignore"):  # inf − inf: equal, set to 0 below
+        diff = np.abs(a - b)
+    nan_a, nan_b = np.isnan(a), np.isnan(b)
+    diff[(a == b) | (nan_a & nan_b)] = 0.0
+    diff[nan_a ^ nan_b] = math.inf
+    return float(diff.max())
 
 
 class _Tally:

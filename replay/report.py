@@ -14,7 +14,9 @@ configuration is replayed once.  :func:`start_filter_runs` replays the filter ru
 need a replay of their own in forked worker processes, while the caller replays the
 what-if configuration: on two cores the report then costs one replay, not two.
 
-:func:`write_report` writes PNG figures (:data:`FIGURES`) and the metrics table
+:func:`write_report` writes PNG figures (:data:`FIGURES`: :data:`WORKER_FIGURES` drawn by
+a worker forked for them and :data:`FILTER_FIGURES` by the filter run's, while it draws the
+others) and the metrics table
 :data:`METRICS_MD` (Markdown, angles in degrees) and :data:`METRICS_JSON` (SI units), of
 :func:`run_metrics`.  Long logs are decimated for plotting (:func:`envelope`: the minimum
 and maximum of each of at most :data:`PLOT_BUCKETS` buckets, so spikes stay visible).
@@ -22,11 +24,14 @@ and maximum of each of at most :data:`PLOT_BUCKETS` buckets, so spikes stay visi
 
 from __future__ import annotations
 
+import gc
+import io
 import json
 import math
 import multiprocessing
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -104,27 +109,54 @@ def _take_ride(ride: LoggedRide) -> None:
     tqdm.set_lock(threading.RLock())
 
 
-def _filter_run(kind: str, config) -> Run:
-    """In a worker: the filter run ``kind`` of the inherited ride, replayed with ``config``."""
-    return _replayed_run(kind, config, engine.replay(_worker_ride, config))
+def _forkable() -> bool:
+    """Worker processes can be forked here (not on a platform without fork, nor from a
+    daemon process — a dask worker's — which may not have children)."""
+    return "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
+
+
+def _fork_pool(workers: int, initializer, job) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes, forked on its first task, each running
+    ``initializer(job)`` first: ``job`` is inherited, not sent."""
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=initializer,
+                               initargs=(job,))
+
+
+def _filter_run(kind: str, config, draw: bool) -> tuple[Run, dict[str, bytes]]:
+    """In a worker: the filter run ``kind`` of the inherited ride, replayed with
+    ``config``; with ``draw`` also :data:`FILTER_FIGURES` of it and the logged run (the
+    other filter kind's) {name: PNG bytes}, drawn while the caller draws the others."""
+    run = _replayed_run(kind, config, engine.replay(_worker_ride, config))
+    if not draw:
+        return run, {}
+    runs = {**{other: _logged_run(other, _worker_ride) for other in _filter_configs(_worker_ride)}, kind: run}
+    with _collector_frozen():
+        return run, {name: _save(*_DRAW[name](_time_grid(_worker_ride), runs), io.BytesIO()).getvalue()
+                     for name in FILTER_FIGURES}
 
 
 def start_filter_runs(ride: LoggedRide, config) -> dict[str, Future]:
     """Start replaying the filter runs of ``ride`` whose configuration equals neither the
     logged nor the what-if one ``config`` (:func:`build_runs`), each in a worker process
     forked now, which inherits ``ride`` (nothing is sent to it) and replays while the
-    caller replays ``config``; {kind: Future of its :class:`Run`}, for :func:`build_runs`.
-    Empty where none is needed or the platform cannot fork (:func:`build_runs` then
-    replays them itself)."""
+    caller replays ``config``; {kind: Future of its :class:`Run` and the figures drawn with
+    it (:func:`_filter_run`: when the other filter run is the logged one)}, for
+    :func:`build_runs`.  Empty where none is needed or the platform cannot fork
+    (:func:`build_runs` then replays them itself)."""
     configs = {kind: c for kind, c in _filter_configs(ride).items() if c != ride.config and c != config}
-    if (not configs or "fork" not in multiprocessing.get_all_start_methods()
-            or multiprocessing.current_process().daemon):  # a daemon (a dask worker's) may not fork
+    if not configs or not _forkable():
         return {}
-    pool = ProcessPoolExecutor(len(configs), mp_context=multiprocessing.get_context("fork"), initializer=_take_ride,
-                               initargs=(ride,))
-    started = {kind: pool.submit(_filter_run, kind, c) for kind, c in configs.items()}
+    draw = len(configs) == 1 and all(kind in configs or c == ride.config for kind, c in _filter_configs(ride).items())
+    pool = _fork_pool(len(configs), _take_ride, ride)
+    started = {kind: pool.submit(_filter_run, kind, c, draw) for kind, c in configs.items()}
     pool.shutdown(wait=False)  # the workers exit when their run is done
     return started
+
+
+def _time_grid(ride: LoggedRide) -> np.ndarray:
+    """The time of each cycle of ``ride`` since its first [s]."""
+    t_ns = np.asarray([s.t_ns for s in ride.samples], dtype=np.int64)
+    return (t_ns - t_ns[0]) * 1e-9
 
 
 def _pair_runs(ride: LoggedRide, config, result: ReplayResult) -> dict[str, Run]:
@@ -132,19 +164,22 @@ def _pair_runs(ride: LoggedRide, config, result: ReplayResult) -> dict[str, Run]
     return {"original": _logged_run("original", ride), "replayed": _replayed_run("replayed", config, result)}
 
 
-def _with_filter_runs(ride: LoggedRide, config, runs: dict[str, Run], started: dict[str, Future] | None) -> dict:
-    """``runs`` (:func:`_pair_runs`) with the lpf and kalman runs added (:func:`build_runs`)."""
-    runs, started = dict(runs), started or {}
+def _with_filter_runs(ride: LoggedRide, config, runs: dict[str, Run],
+                      started: dict[str, Future] | None) -> tuple[dict[str, Run], dict[str, bytes]]:
+    """``runs`` (:func:`_pair_runs`) with the lpf and kalman runs added (:func:`build_runs`),
+    and the figures their workers drew {name: PNG bytes}."""
+    runs, started, drawn = dict(runs), started or {}, {}
     for kind, kind_config in _filter_configs(ride).items():
         if kind_config == ride.config:
             runs[kind] = replace(runs["original"], name=kind)
         elif kind_config == config:
             runs[kind] = replace(runs["replayed"], name=kind)
         elif kind in started:
-            runs[kind] = started[kind].result()
+            runs[kind], figures = started[kind].result()
+            drawn.update(figures)
         else:
             runs[kind] = _replayed_run(kind, kind_config, engine.replay(ride, kind_config))
-    return runs
+    return runs, drawn
 
 
 def build_runs(ride: LoggedRide, config, result: ReplayResult,
@@ -153,7 +188,7 @@ def build_runs(ride: LoggedRide, config, result: ReplayResult,
     ``result`` (made with ``config``); the lpf and kalman runs are replayed unless their
     configuration equals the logged or the what-if one (module docstring) — or taken
     from ``started`` (:func:`start_filter_runs`), waiting for them."""
-    return _with_filter_runs(ride, config, _pair_runs(ride, config, result), started)
+    return _with_filter_runs(ride, config, _pair_runs(ride, config, result), started)[0]
 
 
 def _finite_or_name(x: float):
@@ -254,58 +289,126 @@ def _plot(ax, t_s: np.ndarray, runs: dict[str, Run], names, field: str, scale: f
     ax.legend(loc="best", fontsize=7)
 
 
-def _save(fig, axes, path: Path) -> Path:
-    axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    _pyplot().close(fig)
-    return path
+_PAIR = ("original", "replayed")
 
 
-def write_pair_figures(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> list[Path]:
-    """The original-versus-replayed figures of :data:`FIGURES` (all but filters.png)
-    into ``out_dir``; their paths."""
-    plt = _pyplot()
-    paths = []
+def _state_figure(t_s: np.ndarray, runs: dict[str, Run], field: str, label: str):
+    """pitch.png / yaw.png: the regulated state ``field`` of the original and replayed
+    runs and their difference [deg]."""
     deg = math.degrees(1.0)
-    pair = ("original", "replayed")
-    for name, field, label in (("pitch.png", "estimate.theta", "θ̂P"), ("yaw.png", "estimate.delta", "δ")):
-        fig, axes = plt.subplots(2, 1, figsize=(8, 5), sharex=True)
-        _plot(axes[0], t_s, runs, pair, field, deg, f"{label} [deg]")
-        difference = runs["replayed"].values[field] - runs["original"].values[field]
-        axes[1].plot(*envelope(t_s, difference * deg), lw=0.8, color="C2")
-        axes[1].set_ylabel(f"{label} replayed − original [deg]")
-        paths.append(_save(fig, axes, out_dir / name))
-    fig, grid = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+    fig, axes = _pyplot().subplots(2, 1, figsize=(8, 5), sharex=True)
+    _plot(axes[0], t_s, runs, _PAIR, field, deg, f"{label} [deg]")
+    difference = runs["replayed"].values[field] - runs["original"].values[field]
+    axes[1].plot(*envelope(t_s, difference * deg), lw=0.8, color="C2")
+    axes[1].set_ylabel(f"{label} replayed − original [deg]")
+    return fig, axes
+
+
+def _gains_figure(t_s: np.ndarray, runs: dict[str, Run]):
+    """gains.png: both regulators' adapted and robust gains, original and replayed."""
+    fig, grid = _pyplot().subplots(3, 2, figsize=(10, 7), sharex=True)
     for col, channel in enumerate(CHANNEL_FIELDS):
         symbol = "θ" if channel == "pitch" else "δ"
         for row, (key, label) in enumerate((("kp_hat", f"K̂P{symbol}"), ("kd_hat", f"K̂D{symbol}"),
                                             ("k_robust", f"K{symbol}"))):
-            _plot(grid[row, col], t_s, runs, pair, f"regulator.{channel}.{key}", ylabel=label)
-    paths.append(_save(fig, grid[:, 0], out_dir / "gains.png"))
-    fig, axes = plt.subplots(4, 1, figsize=(8, 8), sharex=True)
+            _plot(grid[row, col], t_s, runs, _PAIR, f"regulator.{channel}.{key}", ylabel=label)
+    return fig, grid[:, 0]
+
+
+def _commands_figure(t_s: np.ndarray, runs: dict[str, Run]):
+    """commands.png: the torques and duties, original and replayed."""
+    fig, axes = _pyplot().subplots(4, 1, figsize=(8, 8), sharex=True)
     for ax, (field, label) in zip(axes, (("c_theta", "Cθ [N·m]"), ("c_delta", "Cδ [N·m]"),
                                          ("duty_left", "duty left"), ("duty_right", "duty right"))):
-        _plot(ax, t_s, runs, pair, field, ylabel=label)
-    paths.append(_save(fig, axes, out_dir / "commands.png"))
-    return paths
+        _plot(ax, t_s, runs, _PAIR, field, ylabel=label)
+    return fig, axes
 
 
-def write_filter_figure(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> Path:
-    """filters.png of :data:`FIGURES` (the lpf and kalman runs) into ``out_dir``; its path."""
+def _filters_figure(t_s: np.ndarray, runs: dict[str, Run]):
+    """filters.png: the first-order (lpf) against the Kalman estimates of θP and ωP."""
     fig, axes = _pyplot().subplots(2, 1, figsize=(8, 5), sharex=True)
     deg = math.degrees(1.0)
     _plot(axes[0], t_s, runs, ("lpf", "kalman"), "estimate.theta", deg, "θ̂P [deg]")
     _plot(axes[1], t_s, runs, ("lpf", "kalman"), "estimate.omega", deg, "ω̂P [deg/s]")
     axes[0].set_title("first-order versus Kalman estimates", fontsize=9)
-    return _save(fig, axes, out_dir / "filters.png")
+    return fig, axes
+
+
+#: how each of :data:`FIGURES` is drawn: (figure, the axes the time label goes under) of (t_s, runs)
+_DRAW = {"pitch.png": lambda t_s, runs: _state_figure(t_s, runs, "estimate.theta", "θ̂P"),
+         "yaw.png": lambda t_s, runs: _state_figure(t_s, runs, "estimate.delta", "δ"),
+         "gains.png": _gains_figure, "commands.png": _commands_figure, "filters.png": _filters_figure}
+#: the figures that need the lpf and kalman runs (the others: the original and replayed ones)
+FILTER_FIGURES: tuple[str, ...] = ("filters.png",)
+#: the figures :func:`write_report` has a forked worker draw while it draws the others:
+#: half the drawing (8 of the 16 axes)
+WORKER_FIGURES: tuple[str, ...] = ("gains.png", "yaw.png")
+
+
+def _save(fig, axes, path):
+    """Save the figure ``fig`` (the time label under ``axes[-1]``) as a PNG file to
+    ``path`` (a path or a binary file); ``path``."""
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    # tight_layout leaves a placeholder layout engine, for which savefig lays the figure out
+    # once more (a draw without rendering); without one it saves the same pixels at once
+    fig.set_layout_engine(None)
+    fig.savefig(path, dpi=100)
+    _pyplot().close(fig)
+    return path
+
+
+def write_figures(names, t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> list[Path]:
+    """The figures ``names`` (of :data:`FIGURES`) of ``runs`` on the time grid ``t_s`` [s]
+    into ``out_dir``; their paths."""
+    return [_save(*_DRAW[name](t_s, runs), out_dir / name) for name in names]
+
+
+_worker_figures: tuple | None = None  # a figure worker's (t_s, runs, out_dir) (inherited from the parent)
+
+
+def _take_figures(job: tuple) -> None:
+    global _worker_figures
+    _worker_figures = job
+
+
+def _draw_figures(names: tuple[str, ...]) -> list[Path]:
+    """In a worker: :func:`write_figures` of the inherited job."""
+    return write_figures(names, *_worker_figures)
+
+
+def _start_figures(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> Future | None:
+    """Start drawing :data:`WORKER_FIGURES` of ``runs`` into ``out_dir`` in a worker
+    process forked now, which inherits them (and matplotlib, when imported); the Future
+    of their paths, or None where no worker can fork."""
+    if not _forkable():
+        return None
+    pool = _fork_pool(1, _take_figures, (t_s, runs, out_dir))
+    drawn = pool.submit(_draw_figures, WORKER_FIGURES)
+    pool.shutdown(wait=False)  # the worker exits when they are drawn
+    return drawn
+
+
+@contextmanager
+def _collector_frozen():
+    """Every object made so far — the ride and its runs — out of the cyclic garbage
+    collector's sight while figures are drawn, and back after: matplotlib makes much
+    cyclic garbage, and each full collection would traverse a long log's millions of
+    objects again (and in a forked worker copy their memory pages)."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 def write_report(ride: LoggedRide, config, result: ReplayResult, out_dir,
                  started: dict[str, Future] | None = None) -> dict:
     """Write the report of ``ride`` and its what-if replay ``result`` (made with
     ``config``; ``started`` the filter runs :func:`start_filter_runs` started, else it
-    starts them here and draws the other figures meanwhile) into the
+    starts them here and draws the other figures meanwhile; :data:`WORKER_FIGURES` are
+    drawn in a forked worker at the same time, :data:`FILTER_FIGURES` if they can be by the
+    filter run's) into the
     directory ``out_dir`` (created if missing): :data:`FIGURES`,
     :data:`METRICS_MD`, :data:`METRICS_JSON`.  Returns the metrics document
     (:func:`metrics_document`) with ``files`` added.  Raises
@@ -316,13 +419,23 @@ def write_report(ride: LoggedRide, config, result: ReplayResult, out_dir,
     except OSError as err:
         raise ConfigError(f"cannot create report directory {out}: {err.strerror or err}") from None
     started = start_filter_runs(ride, config) if started is None else started
-    t_ns = np.asarray([s.t_ns for s in ride.samples], dtype=np.int64)
-    t_s = (t_ns - t_ns[0]) * 1e-9
+    t_s = _time_grid(ride)
     runs = _pair_runs(ride, config, result)
-    figures = write_pair_figures(t_s, runs, out)  # while the filter runs replay
-    runs = _with_filter_runs(ride, config, runs, started)
-    figures.append(write_filter_figure(t_s, runs, out))
+    with _collector_frozen():
+        _pyplot()  # imported before the figure worker forks, which inherits it
+        elsewhere = _start_figures(t_s, runs, out)  # the Future of WORKER_FIGURES' paths, or None
+        mine = [name for name in FIGURES
+                if name not in FILTER_FIGURES + (WORKER_FIGURES if elsewhere is not None else ())]
+        paths = dict(zip(mine, write_figures(mine, t_s, runs, out)))  # while the filter runs may still replay
+        runs, drawn_with_runs = _with_filter_runs(ride, config, runs, started)
+        for name, png in drawn_with_runs.items():
+            paths[name] = out / name
+            paths[name].write_bytes(png)
+        rest = [name for name in FILTER_FIGURES if name not in drawn_with_runs]
+        paths.update(zip(rest, write_figures(rest, t_s, runs, out)))
+        if elsewhere is not None:
+            paths.update(zip(WORKER_FIGURES, elsewhere.result()))
     document = metrics_document(ride, runs, t_s)
     (out / METRICS_JSON).write_text(json.dumps(document, indent=2, ensure_ascii=False) + "\n")
     (out / METRICS_MD).write_text(metrics_markdown(document))
-    return {**document, "files": [p.name for p in figures] + [METRICS_MD, METRICS_JSON]}
+    return {**document, "files": [paths[name].name for name in FIGURES] + [METRICS_MD, METRICS_JSON]}

@@ -30,7 +30,7 @@ from pathlib import Path
 
 from htv_ctrl.errors import ConfigError
 from replay import logformat as lf
-from replay.engine import COMMAND_FIELDS, FIELDS, LoggedRide, ReplayResult, abs_diff
+from replay.engine import COMMAND_FIELDS, FIELDS, LoggedRide, ReplayResult, largest_abs_diff
 from replay.logreader import RideLog
 
 #: topic prefix of the source log's channels in a what-if file
@@ -162,10 +162,7 @@ def compare_commands(ride: LoggedRide, result: ReplayResult, config) -> WhatIfCo
     with ``config``) against the logged ``ride``."""
     if result.cycles != ride.cycles:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {ride.cycles}")
-    largest = {}
-    for name in COMPARED_FIELDS:
-        diffs = [abs_diff(a, b) for a, b in zip(ride.values[name], result.values[name])]
-        largest[name] = max(diffs, default=0.0)
+    largest = {name: largest_abs_diff(ride.values[name], result.values[name]) for name in COMPARED_FIELDS}
     t = result.t_ns
     original = tuple(ModeChange(k, t[k], change[0]) for k, change in sorted(ride.supervisor.items()))
     replayed = tuple(ModeChange(k, t[k], result.modes[k]) for k in range(result.cycles)

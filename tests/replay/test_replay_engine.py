@@ -15,6 +15,8 @@ from replay.pipeline import Pipeline
 from replay.recorder import Recorder
 from replay.ride import RideLoop
 
+from log_rewrite import rewrite
+
 RATE = 200.0
 
 
@@ -153,3 +155,15 @@ def test_a_log_without_cycles_is_refused(tmp_path):
         pass
     with pytest.raises(LogFormatError, match="no complete cycle"):
         engine.load_ride(RideLog.open(empty))
+
+
+@pytest.mark.parametrize("topic", ["/htv/regulator", "/htv/command", "/htv/estimate"])
+def test_a_damaged_message_is_named_in_one_line(kalman_log, tmp_path, topic):
+    log, _ = kalman_log
+    damaged = tmp_path / "damaged.mcap"
+    rewrite(log.path, damaged, lambda t, seq, data: b"{not json" if t == topic and seq == 77 else data)
+    with pytest.raises(LogFormatError) as err:
+        engine.load_ride(RideLog.open(damaged))
+    message = str(err.value)
+    assert f"the {topic} message at log time" in message and "not valid JSON" in message, message
+    assert "\n" not in message
