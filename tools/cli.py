@@ -34,11 +34,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"htv: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The parser with every subcommand."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser with every subcommand, or with the subcommand ``only`` alone (whose
+    module alone is then imported: ``htv inspect`` need not load the controller and
+    the simulator, which take most of a second)."""
     parser = _Parser(prog="htv", description="Self-balancing two-wheeled transporter: ride, log, replay, tune.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, module_name in COMMANDS.items():
+        if only is not None and name != only:
+            continue
         module = importlib.import_module(module_name)
         cmd = sub.add_parser(name, help=module.__doc__.strip().splitlines()[0],
                              description=module.__doc__)
@@ -49,7 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``htv`` console script."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    # a known subcommand first: build its parser alone; anything else (--help, a typo)
+    # gets the whole parser, which lists them all
+    args = build_parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_args(argv)
     try:
         return int(args._run(args) or 0)
     except HtvError as err:
