@@ -98,14 +98,14 @@ def _filter_configs(ride: LoggedRide) -> dict[str, object]:
     return {kind: ride.config.with_settings([f"filter.kind={kind}"]) for kind in ("lpf", "kalman")}
 
 
-_worker_ride: LoggedRide | None = None  # a filter-run worker's ride (inherited from the parent)
+_inherited = None  # a forked worker's job: what its parent handed to _fork_pool (not sent, inherited)
 
 
-def _take_ride(ride: LoggedRide) -> None:
-    """A forked worker's start: keep ``ride``, and give the progress bars a lock of their
+def _inherit(job) -> None:
+    """A forked worker's start: keep ``job``, and give the progress bars a lock of their
     own (the parent's bar-monitor thread, which is not here, may have held theirs)."""
-    global _worker_ride
-    _worker_ride = ride
+    global _inherited
+    _inherited = job
     tqdm.set_lock(threading.RLock())
 
 
@@ -115,10 +115,10 @@ def _forkable() -> bool:
     return "fork" in multiprocessing.get_all_start_methods() and not multiprocessing.current_process().daemon
 
 
-def _fork_pool(workers: int, initializer, job) -> ProcessPoolExecutor:
-    """A pool of ``workers`` processes, forked on its first task, each running
-    ``initializer(job)`` first: ``job`` is inherited, not sent."""
-    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=initializer,
+def _fork_pool(workers: int, job) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes, forked on its first task, whose tasks find ``job``
+    in ``_inherited`` (:func:`_inherit`)."""
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"), initializer=_inherit,
                                initargs=(job,))
 
 
@@ -126,12 +126,13 @@ def _filter_run(kind: str, config, draw: bool) -> tuple[Run, dict[str, bytes]]:
     """In a worker: the filter run ``kind`` of the inherited ride, replayed with
     ``config``; with ``draw`` also :data:`FILTER_FIGURES` of it and the logged run (the
     other filter kind's) {name: PNG bytes}, drawn while the caller draws the others."""
-    run = _replayed_run(kind, config, engine.replay(_worker_ride, config))
+    ride = _inherited
+    run = _replayed_run(kind, config, engine.replay(ride, config))
     if not draw:
         return run, {}
-    runs = {**{other: _logged_run(other, _worker_ride) for other in _filter_configs(_worker_ride)}, kind: run}
+    runs = {**{other: _logged_run(other, ride) for other in _filter_configs(ride)}, kind: run}
     with _collector_frozen():
-        return run, {name: _save(*_DRAW[name](_time_grid(_worker_ride), runs), io.BytesIO()).getvalue()
+        return run, {name: _save(*_DRAW[name](_time_grid(ride), runs), io.BytesIO()).getvalue()
                      for name in FILTER_FIGURES}
 
 
@@ -147,7 +148,7 @@ def start_filter_runs(ride: LoggedRide, config) -> dict[str, Future]:
     if not configs or not _forkable():
         return {}
     draw = len(configs) == 1 and all(kind in configs or c == ride.config for kind, c in _filter_configs(ride).items())
-    pool = _fork_pool(len(configs), _take_ride, ride)
+    pool = _fork_pool(len(configs), ride)
     started = {kind: pool.submit(_filter_run, kind, c, draw) for kind, c in configs.items()}
     pool.shutdown(wait=False)  # the workers exit when their run is done
     return started
@@ -364,17 +365,9 @@ def write_figures(names, t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -
     return [_save(*_DRAW[name](t_s, runs), out_dir / name) for name in names]
 
 
-_worker_figures: tuple | None = None  # a figure worker's (t_s, runs, out_dir) (inherited from the parent)
-
-
-def _take_figures(job: tuple) -> None:
-    global _worker_figures
-    _worker_figures = job
-
-
 def _draw_figures(names: tuple[str, ...]) -> list[Path]:
     """In a worker: :func:`write_figures` of the inherited job."""
-    return write_figures(names, *_worker_figures)
+    return write_figures(names, *_inherited)   # (t_s, runs, out_dir)
 
 
 def _start_figures(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> Future | None:
@@ -383,7 +376,7 @@ def _start_figures(t_s: np.ndarray, runs: dict[str, Run], out_dir: Path) -> Futu
     of their paths, or None where no worker can fork."""
     if not _forkable():
         return None
-    pool = _fork_pool(1, _take_figures, (t_s, runs, out_dir))
+    pool = _fork_pool(1, (t_s, runs, out_dir))
     drawn = pool.submit(_draw_figures, WORKER_FIGURES)
     pool.shutdown(wait=False)  # the worker exits when they are drawn
     return drawn
