@@ -220,7 +220,7 @@ def _rows(path: str, topic: str, channel: ChannelMessages) -> tuple[list, tuple 
     lacks a field, the rows stopping before it (None when there is none)."""
     read, decode = _READ_AS[topic], lf.decode_message
     try:
-        return list(map(read, map(decode, channel.data))), None
+        return list(map(read, lf.decode_messages(channel.data))), None
     except (LogFormatError, KeyError):  # find the first message at fault
         pass
     rows: list = []

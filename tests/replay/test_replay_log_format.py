@@ -102,6 +102,22 @@ def test_a_bad_message_raises_one_line(data):
     assert "\n" not in str(err.value)
 
 
+@given(values=st.lists(floats, max_size=20))
+def test_decoding_many_at_once_is_decoding_each(values):
+    datas = [lf.encode_message({"x": v, "inner": {"y": -v}}) for v in values]
+    assert [_bits(m["x"]) for m in lf.decode_messages(datas)] == [_bits(m["x"]) for m in map(lf.decode_message, datas)]
+
+
+@pytest.mark.parametrize("data", [b"{not json", b"[1, 2]", b'{"nonfinite": [{"field": "a"}]}'])
+def test_decoding_many_at_once_raises_for_the_bad_one_as_decoding_each(data):
+    good = lf.encode_message({"a": 1.0})
+    with pytest.raises(LogFormatError) as many:
+        lf.decode_messages([good, data, good])
+    with pytest.raises(LogFormatError) as one:
+        lf.decode_message(data)
+    assert str(many.value) == str(one.value)
+
+
 def test_metadata_records_carry_config_devices_version_and_scenario():
     config = ControllerConfig().with_settings(["pitch.omega_n=6"])
     records = lf.metadata_records(config, DeviceSet(), {"backend": "sim", "rider_kg": 85})
