@@ -115,13 +115,9 @@ def time_check(path) -> dict:
 def candidate_throughput(n_candidates: int | None = None, steps: int | None = None) -> dict:
     """``candidate_steps_per_s`` of :func:`replay.candidates.measure_throughput` (its
     defaults unless ``n_candidates`` / ``steps`` are given) with its measurement as
-    ``candidates``; ``candidate_steps_per_s`` None and a ``candidates_note`` when that
-    function is not there."""
-    try:
-        from replay.candidates import measure_throughput
-    except ImportError as err:
-        return {"candidate_steps_per_s": None, "candidates": None,
-                "candidates_note": f"replay.candidates.measure_throughput is not available: {err}"}
+    ``candidates``."""
+    from replay.candidates import measure_throughput
+
     options = {key: value for key, value in (("n_candidates", n_candidates), ("steps", steps)) if value is not None}
     measured = measure_throughput(**options)
     return {"candidate_steps_per_s": measured["candidate_steps_per_s"], "candidates": measured}

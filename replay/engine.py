@@ -32,7 +32,7 @@ from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
 from replay import logformat as lf
 from replay.logreader import ChannelMessages, RideLog, Truncation
-from replay.pipeline import Pipeline
+from replay.pipeline import ride_pipeline
 from replay.progress import progress
 
 #: the /htv/command fields compared on every cycle (their names in reports), in message order
@@ -174,7 +174,7 @@ def _jsonable(value):
 
 # -- reading ------------------------------------------------------------------------------
 #: the /htv/sample fields read: the Sample's, then samples_missed
-_SAMPLE_KEYS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed")
+_SAMPLE_KEYS = (*Sample._fields, "samples_missed")
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
@@ -327,16 +327,6 @@ def load_ride(log: RideLog) -> LoggedRide:
 
 
 # -- rerunning ----------------------------------------------------------------------------
-def _pipeline(ride: LoggedRide, config, devices):
-    """The pipeline the ride ran: :class:`~replay.pipeline.Pipeline`, or for a log with an
-    excitation :class:`~replay.identify.ExcitedPipeline` carrying it."""
-    if ride.excitation is None:
-        return Pipeline(config, devices)
-    from replay.identify import ExcitedPipeline
-
-    return ExcitedPipeline(config, ride.excitation, devices)
-
-
 _new_tuple = tuple.__new__
 
 
@@ -385,7 +375,7 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     the changed controller commanded."""
     config = ride.config if config is None else config
     devices = ride.devices if devices is None else devices
-    pipeline = _pipeline(ride, config, devices)
+    pipeline = ride_pipeline(config, ride.excitation, devices)
     open_loop = config != ride.config or devices != ride.devices
     logged_accel = ride.values["estimate.accel_compensation"]
     logged_torque = ride.values["estimate.observer_torque"]
@@ -425,16 +415,20 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
 
 # -- comparing ----------------------------------------------------------------------------
 def abs_diff(a, b) -> float | None:
-    """:func:`largest_abs_diff` of two numbers; None for other values."""
+    """|a − b| for numbers (0 where equal or both NaN, inf where exactly one is NaN); None
+    for other values.  One value at a time, as a mismatch is tallied; whole columns at
+    once: :func:`largest_abs_diff`."""
     if not (isinstance(a, (int, float)) and isinstance(b, (int, float))):
         return None
-    return largest_abs_diff((a,), (b,))
+    a, b = float(a), float(b)
+    if a != a or b != b:
+        return 0.0 if (a != a and b != b) else math.inf
+    return abs(a - b) if a != b else 0.0
 
 
 def largest_abs_diff(a, b) -> float:
-    """The largest |a − b| over two equally long columns of numbers, at once (numpy):
-    0 where they are equal or both NaN, inf where exactly one is NaN; 0 for empty
-    columns."""
+    """The largest :func:`abs_diff` over two equally long columns of numbers, the same
+    rule taken at once in numpy; 0 for empty columns."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if a.size == 0:
         return 0.0

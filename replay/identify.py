@@ -66,7 +66,7 @@ from htv_hw.sim.hal import SimHal
 from htv_hw.sim.scenario import Scenario
 from htv_hw.sim.sensors import SensorModel
 from htv_hw.sim.vehicle import SimVehicle
-from replay.pipeline import Pipeline, PipelineOutput, PipelineState
+from replay.pipeline import Pipeline, PipelineOutput, PipelineState, ride_pipeline
 from replay.ride import ride as run_ride
 from replay.whatif import config_differences
 
@@ -757,7 +757,7 @@ def simulate_ride(config: ControllerConfig, rider: str | Rider = "85", scenario:
     ``excitation`` the ride is an identification ride (:class:`ExcitedPipeline`)."""
     vehicle = SimVehicle(rider=rider, scenario=scenario, seed=seed, rate_hz=config.rate_hz, chassis=chassis)
     duration_s = vehicle.scenario.duration_s if duration_s is None else duration_s
-    loop = Pipeline(config) if excitation is None else ExcitedPipeline(config, excitation)
+    loop = ride_pipeline(config, excitation)
     times, outputs, truth = [], [], []
 
     def record(t_ns: int, out: PipelineOutput) -> None:

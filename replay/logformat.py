@@ -316,6 +316,12 @@ def decode_message(data: bytes) -> dict:
         message = _loads(data)
     except (ValueError, UnicodeDecodeError) as err:
         raise LogFormatError(f"message is not valid JSON: {err}") from None
+    return _checked(message)
+
+
+def _checked(message) -> dict:
+    """A parsed message as the dict that was encoded: an object, its non-finite floats
+    (listed in ``nonfinite``) restored; LogFormatError otherwise."""
     if not isinstance(message, dict):
         raise LogFormatError(f"message is a JSON {type(message).__name__}, not an object")
     left_out = message.pop("nonfinite", None)
@@ -334,8 +340,9 @@ def decode_message(data: bytes) -> dict:
 
 def decode_messages(datas: list[bytes]) -> list[dict]:
     """:func:`decode_message` of each of ``datas``, at once: one JSON parse per message,
-    and :func:`decode_message` itself only for the few that need more (non-finite floats
-    to restore, or not an object) — a quarter less time on a long log's channels.
+    and the check and restoring of :func:`decode_message` only for those that need it
+    (non-finite floats to restore, or not an object) — a quarter less time on a long
+    log's channels.
     Raises :class:`~htv_ctrl.errors.LogFormatError` as :func:`decode_message` does, for
     the first message at fault."""
     try:
@@ -344,7 +351,7 @@ def decode_messages(datas: list[bytes]) -> list[dict]:
         return [decode_message(data) for data in datas]   # raises for the first bad one
     for k, message in enumerate(messages):
         if type(message) is not dict or "nonfinite" in message:
-            messages[k] = decode_message(datas[k])
+            messages[k] = _checked(message)
     return messages
 
 

@@ -137,3 +137,13 @@ class Pipeline:
         carried states."""
         return PipelineState(self.controller.advance(state.controller, out.cycle, out.decision.engaged),
                              out.supervisor_state, out.bridge_state)
+
+
+def ride_pipeline(config: ControllerConfig, excitation=None, devices: DeviceSet = DeviceSet()):
+    """The pipeline a ride runs: :class:`Pipeline`, or, with an ``excitation`` (an
+    identification ride), :class:`~replay.identify.ExcitedPipeline` carrying it."""
+    if excitation is None:
+        return Pipeline(config, devices)
+    from replay.identify import ExcitedPipeline  # imported here: identify builds on this module
+
+    return ExcitedPipeline(config, excitation, devices)

@@ -419,16 +419,14 @@ def write_report(ride: LoggedRide, config, result: ReplayResult, out_dir,
         elsewhere = _start_figures(t_s, runs, out)  # the Future of WORKER_FIGURES' paths, or None
         mine = [name for name in FIGURES
                 if name not in FILTER_FIGURES + (WORKER_FIGURES if elsewhere is not None else ())]
-        paths = dict(zip(mine, write_figures(mine, t_s, runs, out)))  # while the filter runs may still replay
+        write_figures(mine, t_s, runs, out)  # while the filter runs may still replay
         runs, drawn_with_runs = _with_filter_runs(ride, config, runs, started)
         for name, png in drawn_with_runs.items():
-            paths[name] = out / name
-            paths[name].write_bytes(png)
-        rest = [name for name in FILTER_FIGURES if name not in drawn_with_runs]
-        paths.update(zip(rest, write_figures(rest, t_s, runs, out)))
+            (out / name).write_bytes(png)
+        write_figures([name for name in FILTER_FIGURES if name not in drawn_with_runs], t_s, runs, out)
         if elsewhere is not None:
-            paths.update(zip(WORKER_FIGURES, elsewhere.result()))
+            elsewhere.result()  # its figures are written (and its errors raised here)
     document = metrics_document(ride, runs, t_s)
     (out / METRICS_JSON).write_text(json.dumps(document, indent=2, ensure_ascii=False) + "\n")
     (out / METRICS_MD).write_text(metrics_markdown(document))
-    return {**document, "files": [paths[name].name for name in FIGURES] + [METRICS_MD, METRICS_JSON]}
+    return {**document, "files": [*FIGURES, METRICS_MD, METRICS_JSON]}

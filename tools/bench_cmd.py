@@ -61,12 +61,9 @@ def run_replay(args: argparse.Namespace) -> int:
     print(f"replay --check: {result['check_s']:.3f} s ({result['speedup']:.0f}x real time; load "
           f"{result['load_s']:.3f} s, pipeline {result['replay_s']:.3f} s, compare {result['compare_s']:.3f} s), "
           + ("exact" if result["exact"] else f"{result['mismatches']} MISMATCHES"))
-    if result["candidate_steps_per_s"] is None:
-        print(f"candidates: {result['candidates_note']}")
-    else:
-        c = result["candidates"]
-        print(f"candidates: {result['candidate_steps_per_s']:.3g} candidate-steps per second "
-              f"({c['n_candidates']} {c['channel']} candidates x {c['steps']} steps in {c['seconds']:.2f} s)")
+    c = result["candidates"]
+    print(f"candidates: {result['candidate_steps_per_s']:.3g} candidate-steps per second "
+          f"({c['n_candidates']} {c['channel']} candidates x {c['steps']} steps in {c['seconds']:.2f} s)")
     return 0
 
 

@@ -20,7 +20,7 @@ import sys
 
 from htv_ctrl.errors import ConfigError
 from htv_hw.hal import open_hal
-from replay.pipeline import Pipeline
+from replay.pipeline import ride_pipeline
 from replay.recorder import Recorder
 from replay.ride import RideLoop
 from tools.options import (add_controller_options, add_vehicle_options, controller_config,
@@ -124,12 +124,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--duration must be between 0 and 86400 s, got {args.duration}")
     config = controller_config(args)
     excite = excitation(args)
-    if excite is None:
-        pipeline = Pipeline(config)
-    else:
-        from replay.identify import ExcitedPipeline
-
-        pipeline = ExcitedPipeline(config, excite)
+    pipeline = ride_pipeline(config, excite)
     show_status = sys.stderr.isatty() if args.status is None else args.status
     recorder = None
     with open_backend(args, config.rate_hz) as hal:
