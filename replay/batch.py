@@ -61,7 +61,9 @@ class ReplayTask:
     @property
     def assignments(self) -> list[str]:
         """The configuration changes as written into the what-if file."""
-        return list(self.settings) + ([f"filter.kind={self.filter_kind}"] if self.filter_kind is not None else [])
+        from replay.whatif import assignments
+
+        return assignments(self.settings, self.filter_kind)
 
 
 def output_paths(logs: list[str], out_dir: str | None, report_dir: str | None) -> list[tuple[str | None, str | None]]:

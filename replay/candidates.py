@@ -135,14 +135,13 @@ class Candidates:
                 kd0 if self.kd_matched else np.full(n, self.template.kd_init))
 
     def regulator(self, i: int) -> AdaptiveRegulator:
-        """Candidate ``i`` as a scalar :class:`~htv_ctrl.adaptive.AdaptiveRegulator`."""
-        kp0, kd0 = self.initial_gains()
+        """Candidate ``i`` as a scalar :class:`~htv_ctrl.adaptive.AdaptiveRegulator`: the
+        template with the candidate's ωn, ξ, γ, γ_r and initial gains."""
         t = self.template
-        return AdaptiveRegulator(t.channel, t.plant, float(self.omega_n[i]), float(self.xi[i]), float(self.gamma[i]),
-                                 float(self.gamma_robust[i]), float(kp0[i]), float(kd0[i]),
-                                 k_robust_init=t.k_robust_init, robust=t.robust, tanh_a=t.tanh_a, tanh_b=t.tanh_b,
-                                 tanh_cap=t.tanh_cap, projection_ratio=t.projection_ratio,
-                                 k_robust_max=t.k_robust_max, leakage=t.leakage, dead_zone=t.dead_zone)
+        omega_n, xi = float(self.omega_n[i]), float(self.xi[i])
+        kp0, kd0 = model_matching_gains(t.plant, omega_n, xi)
+        return replace(t, omega_n=omega_n, xi=xi, gamma=float(self.gamma[i]), gamma_robust=float(self.gamma_robust[i]),
+                       kp_init=kp0 if self.kp_matched else t.kp_init, kd_init=kd0 if self.kd_matched else t.kd_init)
 
     def subset(self, sl: slice) -> "Candidates":
         """The candidates ``sl`` (a chunk)."""

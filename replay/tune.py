@@ -38,6 +38,7 @@ import scipy.optimize
 
 from htv_ctrl.closedloop import SampledSignal, simulate_digital, zero_order_hold
 from htv_ctrl.config import ControllerConfig
+from htv_ctrl.controller import build_regulator
 from htv_ctrl.errors import ConfigError, HtvError
 from htv_ctrl.metrics import control_effort, iae
 from htv_ctrl.model import PlantChannel
@@ -173,14 +174,13 @@ class Evaluation:
 
 @dataclass(frozen=True, eq=False)
 class TuneProblem:
-    """One tuning problem: the original ``config``, the simulated ``plants`` (identified),
-    the ``design_plants`` the model-matching gains use, the channels' ``inputs``, the
+    """One tuning problem: the original ``config``, the ``plants`` (identified: simulated,
+    and the design plants of the model-matching gains), the channels' ``inputs``, the
     ``limits``, the ``space``, the ``objective``, and the ``logged`` x per channel over
     the same steps (:func:`channel_inputs`)."""
 
     config: ControllerConfig
     plants: tuple[PlantChannel, PlantChannel]
-    design_plants: tuple[PlantChannel, PlantChannel]
     inputs: dict[str, ChannelInputs]
     limits: TuneLimits
     space: SearchSpace
@@ -192,7 +192,7 @@ class TuneProblem:
             raise ConfigError(f"unknown objective {self.objective!r}: expected one of {', '.join(OBJECTIVES)}")
         object.__setattr__(self, "templates", {        # the design plant's regulators, built once
             c: Candidates.from_config(c, self.config, *(float(getattr(getattr(self.config, c), p)) for p in PARAMETERS),
-                                      design_plant=d) for c, d in zip(CHANNELS, self.design_plants)})
+                                      design_plant=d) for c, d in zip(CHANNELS, self.plants)})
         original = self.evaluate_config(self.config, normalise=False)
         object.__setattr__(self, "reference", {c: (float(original.runs[c].iae[0]), float(original.runs[c].effort[0]))
                                                for c in CHANNELS})
@@ -264,7 +264,7 @@ class TuneProblem:
         """The tuned configuration of search vector ``vector``: the original with the
         searched parameters and, per channel, the design plant as its nominal plant."""
         settings = [f"{c}.{p}={float(v)!r}" for (c, p), v in zip(self.space.keys, vector)]
-        for channel, design in zip(CHANNELS, self.design_plants):
+        for channel, design in zip(CHANNELS, self.plants):
             settings += [f"{channel}.a_pos={design.a_pos!r}", f"{channel}.a_vel={design.a_vel!r}",
                          f"{channel}.b={design.b!r}"]
         return self.config.with_settings(settings)
@@ -291,7 +291,7 @@ def build_problem(arrays: RideArrays, identification: Identification, config: Co
         raise TuneError(f"the identified plant has B4 = {plants[0].b:.4g}, B6 = {plants[1].b:.4g}: the regulators "
                         "need B4 < 0 and B6 > 0 (Theorems 1, 2)")
     inputs, logged = channel_inputs(arrays, plants, identification.window if window is None else window)
-    return TuneProblem(config, plants, plants, inputs, limits or TuneLimits.from_config(config),
+    return TuneProblem(config, plants, inputs, limits or TuneLimits.from_config(config),
                        space or SearchSpace.around(config), objective, logged)
 
 
@@ -370,7 +370,7 @@ def scalar_response(problem: TuneProblem, config: ControllerConfig, channel: str
     controller builds it) in :func:`~htv_ctrl.closedloop.simulate_digital`."""
     inputs = problem.inputs[channel]
     cfg = getattr(config, channel)
-    reg = Candidates.from_config(channel, config, cfg.omega_n, cfg.xi, cfg.gamma, cfg.gamma_robust).regulator(0)
+    reg = build_regulator(channel, cfg, config)
     T = inputs.period_s
     return simulate_digital(reg, inputs.plant, SampledSignal(inputs.reference, T), SampledSignal(inputs.disturbance, T),
                             (inputs.steps - 1) * T, T, inputs.x0, cfg.derivative)

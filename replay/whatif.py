@@ -54,8 +54,12 @@ def whatif_config(config, settings: list[str], filter_kind: str | None = None):
     """``config`` (a ControllerConfig) with ``settings`` (``"KEY=VALUE"``) applied and,
     when given, ``filter.kind`` set to ``filter_kind`` ("kalman" or "lpf"); every value
     validated.  Raises :class:`~htv_ctrl.errors.ConfigError` (one line)."""
-    assignments = list(settings) + ([] if filter_kind is None else [f"filter.kind={filter_kind}"])
-    return config.with_settings(assignments)
+    return config.with_settings(assignments(settings, filter_kind))
+
+
+def assignments(settings: list[str], filter_kind: str | None = None) -> list[str]:
+    """``settings`` and, when given, ``filter.kind=FILTER_KIND``: the changes a what-if makes."""
+    return list(settings) + ([] if filter_kind is None else [f"filter.kind={filter_kind}"])
 
 
 def config_differences(original, replayed) -> dict[str, tuple]:
