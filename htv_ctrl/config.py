@@ -39,8 +39,13 @@ _NOMINAL_R = vehicle_params(RIDERS[NOMINAL_RIDER_KG]).R
 _NOMINAL_DRIVE_INERTIA = wheel_drive_inertia(_NOMINAL, _NOMINAL_R)
 
 
-def _f(default, doc: str, unit: str = "", **bounds):
-    return field(default=default, metadata={"doc": doc, "unit": unit, **bounds})
+def _f(default, doc: str, unit: str = "", legacy=dataclasses.MISSING, **bounds):
+    """A config field: ``default``, its ``doc`` and ``unit``, bounds (configio), and the
+    ``legacy`` value a configuration logged before the field existed gets."""
+    meta = {"doc": doc, "unit": unit, **bounds}
+    if legacy is not dataclasses.MISSING:
+        meta["legacy"] = legacy
+    return field(default=default, metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -293,9 +298,11 @@ class ControllerConfig:
         return configio.load_toml(cls, path)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ControllerConfig":
-        """From the plain-dict form (as written into ride logs)."""
-        return configio.from_dict(cls, data)
+    def from_dict(cls, data: dict, legacy: bool = False) -> "ControllerConfig":
+        """From the plain-dict form (as written into ride logs; ``legacy=True`` for one
+        read back from a log: keys added since take their legacy values, see
+        :mod:`htv_ctrl.configio`)."""
+        return configio.from_dict(cls, data, legacy=legacy)
 
     def to_dict(self) -> dict:
         """The plain-dict form."""

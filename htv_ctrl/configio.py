@@ -2,12 +2,18 @@
 
 A config section is a frozen dataclass whose fields carry ``metadata`` with any of
 ``min``, ``max`` (inclusive bounds), ``gt`` (exclusive lower bound), ``choices``,
-``unit`` and ``doc``.  :func:`from_dict` builds a section from a plain dict, refusing
+``unit`` and ``doc``, and ``legacy``.  :func:`from_dict` builds a section from a plain dict, refusing
 unknown keys and values of the wrong type or out of range with a ConfigError that
 names the dotted key; :func:`to_dict` is its inverse; :func:`set_dotted` applies one
 command-line ``key=value`` (``--set pitch.omega_n=6``).  A section may define
 ``check(self, path)`` for rules across its fields; it runs after the fields passed
 (:func:`require_increasing` is the common one: "these fields must increase").
+
+Logs are forever: a configuration read back from a ride log (``legacy=True``) lacks the
+keys added after that log was written.  Such a key takes its field's ``legacy`` value —
+the value that reproduces what the code did before the key existed (usually "off") —
+instead of today's default, so an old log replays bit for bit.  A whole section added
+later is built the same way.  :func:`legacy` is the metadata helper.
 """
 
 from __future__ import annotations
@@ -126,10 +132,12 @@ def _default_of(f: dataclasses.Field) -> Any:
     return f.default
 
 
-def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: Any = None) -> T:
+def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: Any = None, legacy: bool = False) -> T:
     """Build section ``cls`` from ``data``; keys it does not give take their values
     from ``base`` (default: the section's defaults — so a partial ``[yaw]`` table keeps
-    the yaw defaults for the rest, not those of the class)."""
+    the yaw defaults for the rest, not those of the class).  ``legacy``: ``data`` was
+    read from a ride log, so a key it lacks was added since and takes its field's
+    ``legacy`` value where it has one (module docstring)."""
     if not isinstance(data, dict):
         raise ConfigError(f"{path.rstrip('.') or 'config'} must be a table, got {data!r}")
     hints = _hints(cls)
@@ -140,15 +148,20 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: Any = No
     kwargs = {}
     for name, f in fields.items():
         default = getattr(base, name) if base is not None else _default_of(f)
+        key = f"{path}{name}"
+        tp = hints[name]
+        is_section = isinstance(tp, type) and dataclasses.is_dataclass(tp)
         if name not in data:
-            if default is not dataclasses.MISSING:
+            if legacy and "legacy" in f.metadata:
+                kwargs[name] = f.metadata["legacy"]
+            elif legacy and is_section:
+                kwargs[name] = from_dict(tp, {}, key + ".", default, legacy=True)
+            elif default is not dataclasses.MISSING:
                 kwargs[name] = default
             continue
-        key = f"{path}{name}"
         value = data[name]
-        tp = hints[name]
-        if isinstance(tp, type) and dataclasses.is_dataclass(tp):
-            kwargs[name] = from_dict(tp, value, key + ".", default)
+        if is_section:
+            kwargs[name] = from_dict(tp, value, key + ".", default, legacy)
         else:
             kwargs[name] = _coerce(value, tp, key)
             _check_field(f, kwargs[name], key)

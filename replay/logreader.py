@@ -386,16 +386,17 @@ class RideLog:
 
     # -- the configuration as objects ----------------------------------------------------
     def controller_config(self):
-        """The logged :class:`~htv_ctrl.config.ControllerConfig`."""
+        """The logged :class:`~htv_ctrl.config.ControllerConfig` (keys added since the log
+        was written take their legacy values: the behaviour of that time)."""
         from htv_ctrl.config import ControllerConfig
 
-        return ControllerConfig.from_dict(self.config)
+        return ControllerConfig.from_dict(self.config, legacy=True)
 
     def device_set(self):
-        """The logged :class:`~htv_hw.devices.DeviceSet`."""
+        """The logged :class:`~htv_hw.devices.DeviceSet` (legacy values as above)."""
         from htv_hw.devices import DeviceSet
 
-        return DeviceSet.from_dict(self.devices)
+        return DeviceSet.from_dict(self.devices, legacy=True)
 
     # -- messages ------------------------------------------------------------------------
     def raw_messages(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, RawMessage]]:

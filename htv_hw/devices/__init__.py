@@ -60,9 +60,9 @@ class DeviceSet:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "DeviceSet":
+    def from_dict(cls, data: dict[str, Any], legacy: bool = False) -> "DeviceSet":
         """Build from a dict as :meth:`to_dict` writes it; absent keys take their
         defaults.  Raises :class:`~htv_ctrl.errors.ConfigError` naming the key (e.g.
         ``devices.gyro.scale_v_per_rad_s must be > 0.0, got -1.0``) for an unknown key,
         a wrong type or a value out of range."""
-        return configio.from_dict(cls, data, f"{cls.SECTION}.")
+        return configio.from_dict(cls, data, f"{cls.SECTION}.", legacy=legacy)

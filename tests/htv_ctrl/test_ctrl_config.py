@@ -78,3 +78,26 @@ def test_load_reports_a_missing_file(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(ControllerConfig().with_settings(["rate_hz=400"]).to_toml())
     assert ControllerConfig.load(path).rate_hz == 400.0
+
+
+def test_a_key_missing_from_a_logged_config_takes_its_legacy_value():
+    """Logs are forever: a key added after a log was written gets the value that
+    reproduces the code of that time, not today's default (configio's ``legacy``)."""
+    import dataclasses
+
+    from htv_ctrl import configio
+
+    @dataclasses.dataclass(frozen=True)
+    class Inner:
+        old: float = 1.0
+        new: float = dataclasses.field(default=2.0, metadata={"legacy": 0.0})
+
+    @dataclasses.dataclass(frozen=True)
+    class Outer:
+        kept: Inner = dataclasses.field(default_factory=Inner)
+        added: Inner = dataclasses.field(default_factory=Inner)
+
+    logged = {"kept": {"old": 5.0}}
+    assert configio.from_dict(Outer, logged) == Outer(Inner(5.0, 2.0), Inner(1.0, 2.0))
+    assert configio.from_dict(Outer, logged, legacy=True) == Outer(Inner(5.0, 0.0), Inner(1.0, 0.0))
+    assert configio.from_dict(Outer, {"kept": {"old": 5.0, "new": 3.0}}, legacy=True).kept.new == 3.0
