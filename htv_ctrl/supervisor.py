@@ -117,14 +117,30 @@ class SupervisorEvent(NamedTuple):
     message: str
 
 
+class StopRequest(enum.IntEnum):
+    """Why the host asks the ride to end (an input the ride loop gives every cycle and
+    the log records, so a replay decides the same)."""
+
+    NONE = 0
+    RIDE_END = 1       # the requested ride time is over (--duration)
+    OPERATOR = 2       # Ctrl-C or SIGTERM
+
+
 class SupervisorInputs(NamedTuple):
     """One cycle's inputs: the adapters' ``measurements`` (flags, battery), the
-    controller's ``cycle`` output, and ``samples_missed``, the sample periods that
-    passed without a sample before this one (the ride loop counts them)."""
+    controller's ``cycle`` output, ``samples_missed`` (the sample periods that passed
+    without a sample before this one), ``late_periods`` (how many sample periods later
+    than its microcontroller timestamp this sample reached the host: a stalled stream's
+    burst), ``stop_request`` (:class:`StopRequest`) — those three counted by the ride
+    loop and logged — and ``device_status``, the sample's
+    :class:`~htv_hw.hal.Status` bits from the microcontroller."""
 
     measurements: Measurements
     cycle: CycleOutput
     samples_missed: int = 0
+    late_periods: int = 0
+    stop_request: int = 0
+    device_status: int = 0
 
 
 class SupervisorState(NamedTuple):

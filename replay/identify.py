@@ -331,9 +331,10 @@ class ExcitedPipeline:
         """The pipeline's state before the first cycle."""
         return self.pipeline.initial_state(first)
 
-    def output(self, state: PipelineState, sample: Sample, samples_missed: int = 0) -> PipelineOutput:
+    def output(self, state: PipelineState, sample: Sample, samples_missed: int = 0, late_periods: int = 0,
+               stop_request: int = 0) -> PipelineOutput:
         """The pipeline's output (Steps 1–4), the excitation added to the command's duties [1]."""
-        out = self.pipeline.output(state, sample, samples_missed)
+        out = self.pipeline.output(state, sample, samples_missed, late_periods, stop_request)
         k = state.controller.cycle
         if k >= len(self._left) or out.decision.mode != Mode.RUNNING:
             return out

@@ -114,7 +114,8 @@ class Pipeline:
         meas = self.measurements(self.readings(first)) if first is not None else None
         return PipelineState(self.controller.initial_state(meas), self.supervisor.initial_state(), BridgeState())
 
-    def output(self, state: PipelineState, sample: Sample, samples_missed: int = 0) -> PipelineOutput:
+    def output(self, state: PipelineState, sample: Sample, samples_missed: int = 0, late_periods: int = 0,
+               stop_request: int = 0) -> PipelineOutput:
         """Steps 1–4 for one sample: the command to write now.
 
         ``samples_missed`` is the number of sample periods that passed without a sample
@@ -122,12 +123,15 @@ class Pipeline:
         replay counts the same); from ``supervisor.stream_lost_periods`` on, the
         supervisor's STREAM_LOST gives zero duty with brake in this same call.  While no
         sample arrives at all the loop itself holds the motors at zero with brake
-        (:meth:`replay.ride.RideLoop._await_sample`)."""
+        (:meth:`replay.ride.RideLoop._await_sample`).  ``late_periods`` and
+        ``stop_request`` are the loop's other inputs (:class:`~htv_ctrl.supervisor.SupervisorInputs`);
+        the sample's status bits reach the supervisor as ``device_status``."""
         readings = self.readings(sample)
         meas = self.measurements(readings)
         sup = state.supervisor
         cycle = self.controller.output(state.controller, self.supervisor.trusted(sup, meas), sup.theta_ref, sup.steer)
-        sup_state, decision = self.supervisor.step(sup, SupervisorInputs(meas, cycle, samples_missed))
+        sup_state, decision = self.supervisor.step(sup, SupervisorInputs(meas, cycle, samples_missed, late_periods,
+                                                                         stop_request, sample.status))
         bridge_state, bridge = self.bridge.step(state.bridge, decision.duty_left, decision.duty_right, decision.brake)
         return PipelineOutput(readings, meas, cycle, decision, sup_state, bridge, bridge_state,
                               bridge.command(sample.seq))
