@@ -176,6 +176,16 @@ class Drive:
         d_l, d_r = self._duties
         self._inv_den = 1.0 / (1.0 + self._ratio * (d_l * d_l + d_r * d_r))
 
+    @property
+    def mode(self) -> int:
+        """What the bridges do now: a :class:`BridgeMode` value (both bridges alike)."""
+        return self._mode
+
+    @property
+    def duties(self) -> tuple[float, float]:
+        """(left, right) duties [1] the bridges apply now (0, 0 unless driving)."""
+        return self._duties
+
     def set_motor_factor(self, side: int, factor: float) -> None:
         """Scale the motor constant (k_t and k_e together: a weakened field) of
         ``side`` (:data:`LEFT`/:data:`RIGHT`) to ``factor`` [1] × nominal."""

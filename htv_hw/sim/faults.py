@@ -9,6 +9,9 @@ until the end, magnitude).  String form, for the command line::
     gyro:bias=0.05@5            gyro bias steps by +0.05 rad/s at 5 s
     motor_left:weak=0.5@10-20   left motor constant halved from 10 s to 20 s
     frames:drop=0.01@0          1 % of frames dropped from the start
+    chassis:push=600@8          600 N forward on the chassis for 0.5 s from 8 s
+    chassis:push=-400@8-8.3     400 N backwards from 8 s to 8.3 s
+    tilt:glitch=35@8-8.2        the tilt line reads 35° from 8 s to 8.2 s
 
 Several faults join with commas.  Kinds, their targets and magnitudes:
 
@@ -25,9 +28,19 @@ spikes      gyro, tilt, pot, battery      probability per sample of a spike to a
                                           code; default 0.01
 bias        gyro                          bias step [rad/s] (required)
 weak        motor_left, motor_right       motor constant factor in (0, 1] (required)
+glitch      tilt                          the angle the line reads [°] (required, within
+                                          ±90): the code of a still sensor tilted that
+                                          far (END: a short glitch; without, it stays)
 drop        frames                        probability per frame (required)
 corrupt     frames                        probability per frame (required)
+push        chassis                       force [N] (required; + forward) at the plant's
+                                          ``push_height``, a pulse with ramps of
+                                          min(0.1 s, length/3); without END it lasts
+                                          :data:`PUSH_DEFAULT_S`
 ==========  ============================  ==================================================
+
+Pushes are not sensor faults: the vehicle adds them to the scenario's push
+(:attr:`FaultSet.pushes`, :meth:`FaultSpec.span`).
 
 Frame faults are for the transport: the vehicle only marks the sample it returns
 (:attr:`FaultSet.frame_fault` is None, ``"drop"`` or ``"corrupt"``); SimHal drops it or
@@ -39,7 +52,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,6 +64,9 @@ from htv_hw.sim.draws import BlockDraws
 SENSORS = ("gyro", "tilt", "pot", "battery")
 MOTORS = ("motor_left", "motor_right")
 FRAMES = "frames"
+CHASSIS = "chassis"
+#: how long a push without END lasts [s] (the scenario pushes' and the issue's 0.5 s shove)
+PUSH_DEFAULT_S = 0.5
 
 #: kind → (targets, default magnitude or None, magnitude required)
 KINDS: dict[str, tuple[tuple[str, ...], float | None, bool]] = {
@@ -60,8 +76,10 @@ KINDS: dict[str, tuple[tuple[str, ...], float | None, bool]] = {
     "spikes": (SENSORS, 0.01, False),
     "bias": (("gyro",), None, True),
     "weak": (MOTORS, None, True),
+    "glitch": (("tilt",), None, True),
     "drop": ((FRAMES,), None, True),
     "corrupt": ((FRAMES,), None, True),
+    "push": ((CHASSIS,), None, True),
 }
 _PROBABILITY_KINDS = ("dropout", "spikes", "drop", "corrupt")
 
@@ -105,12 +123,18 @@ class FaultSpec:
             raise ConfigError(f"fault {self.target}:{self.kind} probability must be in (0, 1], got {m}")
         if self.kind == "weak" and not 0 < m <= 1:
             raise ConfigError(f"fault {self.target}:weak factor must be in (0, 1], got {m}")
+        if self.kind == "glitch" and not -90.0 <= m <= 90.0:
+            raise ConfigError(f"fault {self.target}:glitch angle must be within ±90°, got {m}")
         if self.kind == "disconnect" and m not in (None, 0.0, 1.0):
             raise ConfigError(f"fault {self.target}:disconnect rail must be 0 (low) or 1 (high), got {m}")
 
     def active(self, t: float) -> bool:
         """True at time ``t`` [s] when the fault acts (start inclusive, end exclusive)."""
         return t >= self.t_start and (self.t_end is None or t < self.t_end)
+
+    def span(self, default_s: float) -> tuple[float, float]:
+        """(start, end) [s]; without an end, ``default_s`` [s] long."""
+        return self.t_start, self.t_start + default_s if self.t_end is None else self.t_end
 
     def __str__(self) -> str:
         magnitude = "" if self.magnitude is None else f"={self.magnitude:g}"
@@ -143,15 +167,22 @@ class FaultSet:
     """The faults of one ride, applied sample by sample (times must not decrease).
 
     ``adc`` is the vehicle's converter (its top code is the high rail; ``stuck`` at a
-    voltage uses its volts → code); random faults draw from ``rng``."""
+    voltage uses its volts → code); random faults draw from ``rng``; ``tilt_code`` maps
+    a tilt angle [rad] to the code the tilt line reads for it (needed by ``glitch``)."""
 
-    __slots__ = ("specs", "full_scale", "frame_fault", "_volts_to_code", "_uniform", "_stuck",
-                 "_sensor", "_motor", "_bias", "_frames")
+    __slots__ = ("specs", "full_scale", "frame_fault", "pushes", "_volts_to_code", "_tilt_code", "_uniform",
+                 "_stuck", "_sensor", "_motor", "_bias", "_frames")
 
-    def __init__(self, specs: Iterable[FaultSpec], adc: AdcParams, rng: np.random.Generator) -> None:
+    def __init__(self, specs: Iterable[FaultSpec], adc: AdcParams, rng: np.random.Generator,
+                 tilt_code: Callable[[float], int] | None = None) -> None:
         self.specs = tuple(specs)
         self.full_scale = adc.full_scale
         self._volts_to_code = adc.counts
+        self._tilt_code = tilt_code
+        if tilt_code is None and any(s.kind == "glitch" for s in self.specs):
+            raise ConfigError("a tilt glitch needs the tilt line's code of an angle (FaultSet tilt_code)")
+        #: the push specs, for the vehicle (not applied here)
+        self.pushes = tuple(s for s in self.specs if s.kind == "push")
         self.frame_fault: str | None = None
         self._uniform = BlockDraws(rng, "uniform")
         self._stuck: dict[int, int] = {}   # index of a stuck spec → its held code
@@ -201,6 +232,8 @@ class FaultSet:
                 code = self._uniform.draw()
                 if hit < spec.magnitude:
                     out[channel] = int(code * (self.full_scale + 1))
+            elif kind == "glitch":
+                out[channel] = self._tilt_code(math.radians(spec.magnitude))
         return out[0], out[1], out[2], out[3]
 
     def _frame_fault(self, t: float) -> str | None:

@@ -69,12 +69,19 @@ def _deg(points: tuple[tuple[float, float], ...]) -> Profile:
     return Profile(tuple((t, math.radians(v)) for t, v in points))
 
 
-def _pulses(*pulses: tuple[float, float, float]) -> Profile:
-    """Push pulses (start [s], length [s], force [N]) with 0.1 s ramps."""
+def pulses(*pulses: tuple[float, float, float]) -> Profile:
+    """Push pulses (start [s], length [s], force [N]), in time order and apart, with
+    ramps of min(0.1 s, length/3); ConfigError for pulses that overlap."""
     points: list[tuple[float, float]] = [(0.0, 0.0)]
     for start, length, force in pulses:
-        points += [(start, 0.0), (start + 0.1, force), (start + length - 0.1, force), (start + length, 0.0)]
-    return Profile(tuple(points))
+        ramp = min(0.1, length / 3.0)
+        points += [(start, 0.0), (start + ramp, force), (start + length - ramp, force), (start + length, 0.0)]
+    if points[1][0] == 0.0:  # a pulse from t = 0 starts at the profile's first point
+        del points[0]
+    try:
+        return Profile(tuple(points))
+    except ConfigError:
+        raise ConfigError(f"push pulses {pulses} overlap or are not in time order") from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,7 +110,7 @@ _RIDE = ((0.0, 0.0), (2.0, 0.0), (3.5, 3.5), (5.5, 3.5), (7.0, 0.3))
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("stand", "hands-off, upright on the flat, three small pushes", 30.0,
-             push=_pulses((5.0, 0.4, 30.0), (12.0, 0.4, -30.0), (20.0, 0.6, 40.0))),
+             push=pulses((5.0, 0.4, 30.0), (12.0, 0.4, -30.0), (20.0, 0.6, 40.0))),
     Scenario("lean-and-turn", "set off, turn 90° left, 90° right, lean back to stop", 60.0,
              lean=_deg(_RIDE + ((40.0, 0.3), (41.5, -3.5), (43.5, -3.5), (45.0, 0.0))),
              heading=_deg(((12.0, 0.0), (18.0, -90.0), (24.0, -90.0), (30.0, 0.0)))),

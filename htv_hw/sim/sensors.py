@@ -120,6 +120,12 @@ class SensorSuite:
         self._gyro_lag = pitch_rate + self.bias
         self._tilt_lag = sine
 
+    def tilt_code(self, angle: float) -> int:
+        """The code [counts] of the tilt line for a still sensor at ``angle`` [rad]
+        (no lag, no noise): what a glitch fault makes it read."""
+        tilt = self.tilt
+        return self._adc_counts(tilt.clip_output(tilt.volts(angle)))
+
     def measure(self, pitch_rate: float, sine: float, yaw_error: float, pack_voltage: float,
                 gyro_offset: float = 0.0) -> tuple[int, int, int, int]:
         """One sample's codes (gyro, tilt, pot, battery) [counts] for the true chassis

@@ -10,13 +10,19 @@ bits).  :meth:`~SimVehicle.apply` sets the H-bridges until the next call.
 Randomness: one :class:`numpy.random.SeedSequence` from ``seed`` spawns three
 Generators — sensor noise, faults, terrain bumps — so the same seed gives the same
 samples bit for bit, and adding a fault leaves the noise unchanged.
+
+Truth: :attr:`SimVehicle.on_sample`, when set, is called with a :class:`SampleTruth`
+at the end of every :meth:`~SimVehicle.next_sample` — every simulated sample, also
+those a frame fault makes the transport drop — for ride logs (``/htv/truth``) and
+``htv sweep``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import NamedTuple
 
 import numpy as np
 
@@ -25,10 +31,10 @@ from htv_ctrl.model import Chassis, Rider, rider_preset
 from htv_hw.devices import DeviceSet
 from htv_hw.hal import PwmCommand, Sample
 from htv_hw.sim.drive import LEFT, RIGHT, Drive, MotorParams, PackParams
-from htv_hw.sim.faults import FaultSet, FaultSpec, parse_faults
+from htv_hw.sim.faults import PUSH_DEFAULT_S, FaultSet, FaultSpec, parse_faults
 from htv_hw.sim.plant import (SPEED, X_HEADING, X_POS, Y_HEADING, YAW, YAW_RATE, Plant,
                               PlantParams)
-from htv_hw.sim.scenario import Scenario, scenario_preset
+from htv_hw.sim.scenario import Profile, Scenario, pulses, scenario_preset
 from htv_hw.sim.sensors import SensorModel, SensorSuite, indicated_sine
 from htv_hw.sim.terrain import BumpTrain
 
@@ -64,6 +70,34 @@ class TrueState:
     state_of_charge: float
     slipping: bool
     fallen: bool
+
+
+class SampleTruth(NamedTuple):
+    """What the simulated vehicle really did at one sample (``htv sweep``'s measure).
+
+    ``t_ns`` the sample's timestamp [ns]; ``t`` the physics' time [s] (it waits while the
+    vehicle stands on its stand); chassis ``pitch`` θ [rad], ``pitch_rate`` θ̇ [rad/s];
+    forward ``speed`` v [m/s]; ``yaw_error`` δ − δ_ref [rad] and ``yaw_rate`` δ̇ [rad/s];
+    ``fallen`` the footplate is on the ground (|θ| reached the plant's
+    ``ground_contact_angle``); ``slipping`` either wheel; ``bridge`` what the H-bridges
+    did over the sample period that ended here (:class:`~htv_hw.sim.drive.BridgeMode`:
+    0 drive, 1 brake, 2 coast) with ``duty_left``, ``duty_right`` [1] (0 unless
+    driving); motor currents ``current_left``, ``current_right`` [A] at the sample."""
+
+    t_ns: int
+    t: float
+    pitch: float
+    pitch_rate: float
+    speed: float
+    yaw_error: float
+    yaw_rate: float
+    fallen: bool
+    slipping: bool
+    bridge: int
+    duty_left: float
+    duty_right: float
+    current_left: float
+    current_right: float
 
 
 def sample_period_ns(rate_hz: float) -> int:
@@ -120,7 +154,13 @@ class SimVehicle:
         self.drive = Drive(motor, pack)
         self.plant = Plant(params, self.scenario.terrain, self.drive)
         self.sensors = SensorSuite(devices, sensor_model, self.rate_hz, noise_rng)
-        self.faults = FaultSet(self.scenario.faults + parse_faults(faults), devices.adc, fault_rng)
+        self.faults = FaultSet(self.scenario.faults + parse_faults(faults), devices.adc, fault_rng,
+                               tilt_code=self.sensors.tilt_code)
+        pushes = sorted(spec.span(PUSH_DEFAULT_S) + (spec.magnitude,) for spec in self.faults.pushes)
+        self._fault_push: Profile | None = (pulses(*((start, end - start, force) for start, end, force in pushes))
+                                            if pushes else None)
+        #: called with a :class:`SampleTruth` after every sample (module docstring); None: not
+        self.on_sample: Callable[[SampleTruth], None] | None = None
         bumps = self.scenario.terrain.bumps
         self._bumps = BumpTrain(bumps, terrain_rng) if bumps is not None else None
         self._tilt_height = sensor_model.tilt_height
@@ -176,18 +216,22 @@ class SimVehicle:
             drive.wheel_torques(0.0, 0.0)
         else:
             plant.derivative(plant.y)
-        y = plant.y
-        codes = self.sensors.measure(plant.pitch_rate, self._indicated_sine(t),
-                                     y[YAW] - self.scenario.heading.at(t)[0], drive.battery_voltage,
+        yaw_error = plant.y[YAW] - self.scenario.heading.at(t)[0]
+        codes = self.sensors.measure(plant.pitch_rate, self._indicated_sine(t), yaw_error, drive.battery_voltage,
                                      self.faults.gyro_bias(t))
         gyro, tilt, pot, battery = self.faults.apply(t, codes)
+        if self.on_sample is not None:
+            self.on_sample(self._truth(k * self.period_ns, t, yaw_error))
         return Sample(k * self.period_ns, k & 0xFFFF, gyro, tilt, pot, battery, 0)
 
     # -- inside -----------------------------------------------------------------------
     def _hold_inputs(self, t: float) -> None:
         lean, lean_rate, _ = self.scenario.lean.at(t)
         bump_force, bump_torque = self._bumps.impulse(t) if self._bumps is not None else (0.0, 0.0)
-        self.plant.set_inputs(lean, lean_rate, self.scenario.push.at(t)[0], bump_force, bump_torque)
+        push = self.scenario.push.at(t)[0]
+        if self._fault_push is not None:
+            push += self._fault_push.at(t)[0]
+        self.plant.set_inputs(lean, lean_rate, push, bump_force, bump_torque)
 
     def _indicated_sine(self, t: float) -> float:
         """The tilt sensor's reading at ``t`` from the plant's last evaluation."""
@@ -196,6 +240,12 @@ class SimVehicle:
         pitch_acc = 0.0 if plant.fallen else body_acc - self.scenario.lean.at(t)[2]
         return indicated_sine(plant.pitch, pitch_acc, v_dot, plant.y[YAW_RATE],
                               self._tilt_height, self._g)
+
+    def _truth(self, t_ns: int, t: float, yaw_error: float) -> SampleTruth:
+        plant, drive = self.plant, self.drive
+        duty_left, duty_right = drive.duties
+        return SampleTruth(t_ns, t, plant.pitch, plant.pitch_rate, plant.y[SPEED], yaw_error, plant.y[YAW_RATE], plant.fallen, plant.slipping, drive.mode, duty_left, duty_right,
+                           drive.current_left, drive.current_right)
 
     # -- observation ------------------------------------------------------------------
     @property

@@ -5,9 +5,11 @@ import math
 import pytest
 
 from htv_ctrl.errors import ConfigError
-from htv_hw.devices import DeviceSet, Gyro, GyroParams, TiltParams
+from htv_hw.devices import DeviceSet, Gyro, GyroParams, Tilt, TiltParams
 from htv_hw.hal import PwmCommand
+from htv_hw.sim.drive import BridgeMode
 from htv_hw.sim.faults import FaultSpec, parse_fault, parse_faults
+from htv_hw.sim.scenario import Scenario, pulses
 from htv_hw.sim.sensors import SensorModel
 from htv_hw.sim.vehicle import SimVehicle
 
@@ -34,6 +36,9 @@ def ride(faults, seconds=1.0, **kw):
     ("frames:drop=0.01@0", FaultSpec("drop", "frames", 0.0, None, 0.01)),
     ("pot:stuck=2.6@1.5", FaultSpec("stuck", "pot", 1.5, None, 2.6)),
     ("battery:dropout@3", FaultSpec("dropout", "battery", 3.0, None, 0.1)),
+    ("chassis:push=600@8", FaultSpec("push", "chassis", 8.0, None, 600.0)),
+    ("chassis:push=-400@8-8.3", FaultSpec("push", "chassis", 8.0, 8.3, -400.0)),
+    ("tilt:glitch=35@8-8.2", FaultSpec("glitch", "tilt", 8.0, 8.2, 35.0)),
 ])
 def test_parse_the_compact_form(text, spec):
     assert parse_fault(text) == spec
@@ -59,6 +64,10 @@ def test_parse_several():
     ("gyro:bias=abc@1", "malformed"),
     ("gyro:bias=0.1@5-3", "must be after"),
     ("tilt:disconnect=0.5@1", "rail"),
+    ("chassis:push@8", "needs a magnitude"),
+    ("gyro:push=100@8", "cannot target"),
+    ("tilt:glitch=95@1", "±90"),
+    ("gyro:glitch=3@1", "cannot target"),
 ])
 def test_bad_strings_raise_one_line_config_errors(text, words):
     with pytest.raises(ConfigError) as err:
@@ -126,3 +135,60 @@ def test_frame_faults_mark_samples_only():
     assert all((f == "corrupt") == (t >= 0.5) for t, _, f in corrupt)
     clean = [s for _, s, _ in ride((), seconds=2.0)[1]]
     assert [s for _, s, _ in dropped] == clean                # the samples themselves are untouched
+
+
+def test_tilt_glitch_reads_its_angle_for_its_span_only():
+    tilt = Tilt(QUIET.tilt, QUIET.adc)
+    _, samples = ride("tilt:glitch=35@0.5-0.7")
+    for t, s, _ in samples:
+        angle = math.degrees(tilt.read(s.tilt).value)
+        if 0.5 <= t < 0.7:
+            assert angle == pytest.approx(35.0, abs=0.5)      # one code of a 10-bit converter
+        else:
+            assert abs(angle) < 0.5
+
+
+def truths(faults=(), scenario="stand", seconds=1.0):
+    """The :class:`SampleTruth` of every sample of a noiseless, unpowered vehicle."""
+    vehicle = SimVehicle(scenario=scenario, faults=faults, devices=QUIET, sensor_model=SensorModel.noiseless())
+    got = []
+    vehicle.on_sample = got.append
+    for _ in range(int(seconds * vehicle.rate_hz)):
+        vehicle.next_sample()
+    return got
+
+
+def test_a_push_fault_is_the_scenarios_push_pulse():
+    as_fault = truths("chassis:push=600@0.1-0.4", Scenario("still", "", 10.0))
+    as_scenario = truths((), Scenario("still", "", 10.0, push=pulses((0.1, 0.3, 600.0))))
+    assert as_fault == as_scenario
+    assert all(s.pitch == 0.0 for s in as_fault if s.t <= 0.1)   # untouched before the push
+    assert as_fault[-1].pitch > 0.05                                # then shoved forward
+    backwards = truths("chassis:push=-600@0.1", Scenario("still", "", 10.0))
+    assert backwards[-1].pitch < -0.05
+    assert truths((), Scenario("still", "", 10.0))[-1].pitch == 0.0
+
+
+def test_a_default_push_lasts_half_a_second():
+    assert truths("chassis:push=300@0.1", Scenario("still", "", 10.0)) == truths(
+        "chassis:push=300@0.1-0.6", Scenario("still", "", 10.0))
+
+
+def test_the_truth_comes_with_every_sample_and_says_what_the_bridges_did():
+    vehicle = SimVehicle(faults="frames:drop=0.3@0")
+    got = []
+    vehicle.on_sample = got.append
+    vehicle.apply(PwmCommand(0, 0.2, -0.1), armed=True)
+    vehicle.next_sample()
+    vehicle.apply(PwmCommand(1, 0.2, -0.1, brake=True), armed=True)
+    vehicle.next_sample()
+    vehicle.apply(PwmCommand(2, 0.2, -0.1), armed=False)
+    for _ in range(200):
+        vehicle.next_sample()
+    assert [s.t_ns for s in got] == [vehicle.period_ns * k for k in range(1, 203)]   # dropped frames too
+    assert [(s.bridge, s.duty_left, s.duty_right) for s in got[:3]] == [
+        (BridgeMode.DRIVE, 0.2, -0.1), (BridgeMode.BRAKE, 0.0, 0.0), (BridgeMode.COAST, 0.0, 0.0)]
+    state = vehicle.state()
+    assert (got[-1].pitch, got[-1].speed, got[-1].fallen, got[-1].t) == (state.pitch, state.speed, state.fallen,
+                                                                          state.t)
+    assert got[-1].yaw_error == state.yaw - state.yaw_ref
