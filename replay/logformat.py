@@ -55,6 +55,7 @@ TOPIC_COMMAND = "/htv/command"
 TOPIC_TIMING = "/htv/timing"
 TOPIC_SUPERVISOR = "/htv/supervisor"
 TOPIC_EVENTS = "/htv/events"
+TOPIC_TRUTH = "/htv/truth"
 
 #: MCAP metadata record names
 META_FORMAT = "htv.format"        # format_version, htv (package version), git (describe)
@@ -217,6 +218,25 @@ _SUPERVISOR = _message_schema("htv.SupervisorState", "the safety supervisor's st
     "reason": _string("why the supervisor is in this mode"),
     "flags": _integer("supervisor flag bits [1] (defined by htv_ctrl.supervisor)")})
 
+_TRUTH = _message_schema("htv.SimTruth", "the simulated vehicle's true state at every simulated sample (also "
+                         "those the transport dropped); only a simulated ride's log has it, and replay never "
+                         "reads it", {
+    "t_ns": _integer("the sample's timestamp [ns] (the log time)"),
+    "t": _number("the physics' time [s] (it waits while the vehicle stands on its stand)"),
+    "pitch": _number("true chassis pitch θP [rad] (+ forward)"),
+    "pitch_rate": _number("true chassis pitch rate ωP [rad/s]"),
+    "speed": _number("true forward speed of the axle v [m/s]"),
+    "yaw_error": _number("true yaw error δ − δ_ref [rad]"),
+    "yaw_rate": _number("true yaw rate δ̇ [rad/s]"),
+    "fallen": _boolean("the footplate is on the ground (|θP| reached the plant's ground_contact_angle)"),
+    "slipping": _boolean("either wheel slips"),
+    "bridge": _integer("what the H-bridges did over the sample period that ended here [1]: 0 drive, 1 brake, "
+                       "2 coast (disarmed)", 0),
+    "duty_left": _number("left duty the bridge applied over that period [1] (0 unless driving)"),
+    "duty_right": _number("right duty the bridge applied over that period [1] (0 unless driving)"),
+    "current_left": _number("left motor current at the sample [A]"),
+    "current_right": _number("right motor current at the sample [A]")})
+
 #: the shape of Foxglove's foxglove.Log (github.com/foxglove/foxglove-sdk schemas/jsonschema/Log.json),
 #: so events show in Foxglove's Log panel
 _EVENTS = {
@@ -267,10 +287,13 @@ CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(TOPIC_TIMING, _TIMING),
     ChannelSpec(TOPIC_SUPERVISOR, _SUPERVISOR),
     ChannelSpec(TOPIC_EVENTS, _EVENTS),
+    ChannelSpec(TOPIC_TRUTH, _TRUTH),
 )
 CHANNEL_BY_TOPIC = {spec.topic: spec for spec in CHANNELS}
-#: the channels a version-1 log must register (a recorder registers all of them at the start)
-REQUIRED_TOPICS = tuple(spec.topic for spec in CHANNELS)
+#: the channels a log may lack: a recorder registers them with their first message
+OPTIONAL_TOPICS = (TOPIC_TRUTH,)
+#: the channels a log must register (a recorder registers all of them at the start)
+REQUIRED_TOPICS = tuple(spec.topic for spec in CHANNELS if spec.topic not in OPTIONAL_TOPICS)
 
 
 # -- messages --------------------------------------------------------------------------

@@ -3,7 +3,7 @@
 Why a process.  A writer *thread* that encodes JSON holds the GIL, and a control thread
 woken by its next sample then waits up to ``sys.getswitchinterval()`` (5 ms) for it — fifty
 deadlines at 1 kHz.  So the control thread only packs one fixed-layout struct per cycle
-(plain floats and ints) and hands it to a non-blocking pipe: cycles are batched up to
+(plain floats and ints; a simulated ride adds one per sample for ``/htv/truth``, :meth:`Recorder.record_truth`) and hands it to a non-blocking pipe: cycles are batched up to
 ``PIPE_BUF`` bytes (about ten; one ``write(2)`` per batch, atomic at that size), events
 and supervisor states go at once with the batch before them.  A child process (``python -c`` running
 :func:`serve_writer`) decodes the structs, builds the JSON messages of
@@ -52,6 +52,7 @@ from replay import logformat as lf
 
 if TYPE_CHECKING:  # the writer process imports this module: keep it light
     from htv_hw.hal import Sample
+    from htv_hw.sim.vehicle import SampleTruth
     from replay.pipeline import PipelineOutput, PipelineState
 
 #: the writer closes its chunk and writes to the OS at least this often [s]
@@ -120,10 +121,15 @@ _CYCLE, _CycleRecord = _layout(
 _EVENT, _EventRecord = _layout(*_HEADER_FIELDS, ("level", "B"), ("line", "Q"), ("message_len", "H"),
                                ("name_len", "H"), ("file_len", "H"))
 _SUPERVISOR, _SupervisorRecord = _layout(*_HEADER_FIELDS, ("flags", "q"), ("mode_len", "H"), ("reason_len", "H"))
+#: a simulated sample's truth: the fields of htv_hw.sim.vehicle.SampleTruth after t_ns (the header's), in order
+_TRUTH_FIELDS = (("t", "d"), ("pitch", "d"), ("pitch_rate", "d"), ("speed", "d"), ("yaw_error", "d"),
+                 ("yaw_rate", "d"), ("fallen", "?"), ("slipping", "?"), ("bridge", "q"), ("duty_left", "d"),
+                 ("duty_right", "d"), ("current_left", "d"), ("current_right", "d"))
+_TRUTH, _TruthRecord = _layout(*_HEADER_FIELDS, *_TRUTH_FIELDS)
 
-_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE = 1, 2, 3, 4
+_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE, _KIND_TRUTH = 1, 2, 3, 4, 5
 _FIXED_SIZE = {_KIND_CYCLE: _CYCLE.size, _KIND_EVENT: _EVENT.size, _KIND_SUPERVISOR: _SUPERVISOR.size,
-               _KIND_CLOSE: _HEADER.size}
+               _KIND_CLOSE: _HEADER.size, _KIND_TRUTH: _TRUTH.size}
 _pack_cycle = _CYCLE.pack
 _CYCLE_SIZE = _CYCLE.size
 
@@ -326,10 +332,26 @@ class Recorder:
             self._local_error(f"cycle {self._cycles} at t={t_ns} ns not recordable: {err}")
             return
         self._cycles += 1
-        if self._batched + _CYCLE_SIZE > _PIPE_BUF:
+        self._queue(data)
+
+    def record_truth(self, truth: SampleTruth) -> None:
+        """Queue a simulated sample's truth (``/htv/truth``, logged at ``truth.t_ns``),
+        batched like the cycles: for :attr:`htv_hw.sim.vehicle.SimVehicle.on_sample`.
+        Never blocks; a value that cannot be packed is counted in :attr:`errors`."""
+        try:
+            data = _TRUTH.pack(_KIND_TRUTH, _TRUTH.size, self.drops, *truth)
+        except (struct.error, TypeError) as err:
+            self._local_error(f"truth at t={truth[0]!r} ns not recordable: {err}")
+            return
+        self._queue(data)
+
+    def _queue(self, data: bytes) -> None:
+        """Add ``data`` to the batch, handing the batch to the pipe first when it would
+        outgrow PIPE_BUF."""
+        if self._batched + len(data) > _PIPE_BUF:
             self._flush()
         self._batch.append(data)
-        self._batched += _CYCLE_SIZE
+        self._batched += len(data)
 
     def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
         """Send an event (Foxglove Log panel) now, with the cycles batched before it:
@@ -362,10 +384,7 @@ class Recorder:
 
     def _send_now(self, data: bytes) -> None:
         """Queue ``data`` behind the batch and hand both to the pipe now."""
-        if self._batched + len(data) > _PIPE_BUF:
-            self._flush()
-        self._batch.append(data)
-        self._batched += len(data)
+        self._queue(data)
         self._flush()
 
     def _flush(self) -> None:
@@ -574,9 +593,8 @@ class _LogWriter:
         self.mcap = Writer(self.sink, compression=CompressionType.ZSTD, index_types=lf.INDEX_TYPES)
         self.mcap.start(profile=lf.PROFILE, library=f"htv {metadata[lf.META_FORMAT]['htv']}")
         self.channel_ids = {}
-        for spec in lf.CHANNELS:
-            schema_id = self.mcap.register_schema(spec.schema_name, lf.SCHEMA_ENCODING, spec.schema_bytes())
-            self.channel_ids[spec.topic] = self.mcap.register_channel(spec.topic, lf.MESSAGE_ENCODING, schema_id)
+        for topic in lf.REQUIRED_TOPICS:
+            self.register(topic)
         for name, record in metadata.items():
             self.mcap.add_metadata(name, record)
         self.sequence = collections.Counter()
@@ -587,11 +605,21 @@ class _LogWriter:
         self.errors_reported = 0
         self.mcap.flush()
 
+    def register(self, topic: str) -> int:
+        """Register the channel of ``topic`` (schema and channel records); its id."""
+        spec = lf.CHANNEL_BY_TOPIC[topic]
+        schema_id = self.mcap.register_schema(spec.schema_name, lf.SCHEMA_ENCODING, spec.schema_bytes())
+        self.channel_ids[topic] = self.mcap.register_channel(topic, lf.MESSAGE_ENCODING, schema_id)
+        return self.channel_ids[topic]
+
     def add(self, topic: str, t_ns: int, message: dict, sequence: int | None = None) -> None:
+        channel = self.channel_ids.get(topic)
+        if channel is None:  # an optional channel, registered with its first message
+            channel = self.register(topic)
         if sequence is None:
             sequence = self.sequence[topic]
             self.sequence[topic] += 1
-        self.mcap.add_message(self.channel_ids[topic], t_ns, lf.encode_message(message), t_ns,
+        self.mcap.add_message(channel, t_ns, lf.encode_message(message), t_ns,
                               sequence & 0xFFFFFFFF)
         self.messages += 1
 
@@ -629,6 +657,9 @@ class _LogWriter:
                 self.add(lf.TOPIC_EVENTS, t_ns, {"timestamp": lf.foxglove_time(t_ns), "level": r.level,
                                                  "message": texts[0], "name": texts[1], "file": texts[2],
                                                  "line": r.line})
+            elif kind == _KIND_TRUTH:
+                r = _TruthRecord._make(_TRUTH.unpack_from(buffer, pos))
+                self.add(lf.TOPIC_TRUTH, t_ns, {"t_ns": t_ns, **{name: getattr(r, name) for name, _ in _TRUTH_FIELDS}})
             elif kind == _KIND_SUPERVISOR:
                 r = _SupervisorRecord._make(_SUPERVISOR.unpack_from(buffer, pos))
                 mode, reason = _split(buffer, pos + _SUPERVISOR.size, (r.mode_len, r.reason_len))

@@ -5,7 +5,8 @@ ride to an MCAP log (--out), shows a status line while riding (on a terminal, or
 --status), and prints a summary of the ride (or one JSON object with --json).
 Backends: sim (in-process simulated vehicle), serial:URL (any pyserial URL or device
 path), can:INTERFACE:CHANNEL (any python-can interface).  Ctrl-C or SIGTERM stops the
-motors first, then closes the log.  --excite makes it an identification ride: a known
+motors first, then closes the log; a simulated ride's log carries the simulator's truth
+on /htv/truth.  --excite makes it an identification ride: a known
 band-limited torque is added to the commands (replay.identify.Excitation, recorded in
 the log) so that ``htv identify`` can estimate the plant from the log.
 """
@@ -20,6 +21,7 @@ import sys
 
 from htv_ctrl.errors import ConfigError
 from htv_hw.hal import open_hal
+from htv_hw.sim.hal import SimHal
 from replay.pipeline import ride_pipeline
 from replay.recorder import Recorder
 from replay.ride import RideLoop
@@ -135,6 +137,8 @@ def run(args: argparse.Namespace) -> int:
                                            "scenario": scenario_description(args, config),
                                            **({"excitation": excite} if excite else {})}, force=args.force,
                                 lossless=args.fast)  # simulated time may wait for the disk; a vehicle never
+            if isinstance(hal, SimHal):   # the simulator's truth on its own channel, /htv/truth
+                hal.vehicle.on_sample = recorder.record_truth
         loop = RideLoop(hal, pipeline, recorder, _status_writer if show_status else None,
                         disarm_on_log_error=args.on_log_error == "disarm")
         previous = {sig: signal.signal(sig, lambda *_: loop.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}

@@ -36,6 +36,29 @@ def test_the_log_validates_against_its_schemas_and_matches_the_ride(ride_log):
     assert summary["log"]["drops"] == 0 and summary["log"]["errors"] == 0
 
 
+def test_a_simulated_ride_log_carries_the_truth_and_still_replays_exactly(tmp_path):
+    path = tmp_path / "pushed.mcap"
+    proc = htv("ride", "--duration", "10", "--fast", "--fault", "frames:drop=0.02@0", "--fault",
+               "chassis:push=800@6", "--out", str(path), "--json")
+    assert proc.returncode == 1, proc.stderr          # the push topples it: a fault
+    log = RideLog.open(path)
+    validator = jsonschema.Draft202012Validator(logformat.CHANNEL_BY_TOPIC[logformat.TOPIC_TRUTH].schema)
+    truth = list(log.messages(logformat.TOPIC_TRUTH))
+    for t_ns, message in truth:
+        validator.validate(json.loads(logformat.encode_message(message)))
+        assert message["t_ns"] == t_ns
+    period_ns = 5_000_000
+    assert [t for t, _ in truth] == [period_ns * k for k in range(1, len(truth) + 1)]  # every simulated sample
+    samples = [m["t_ns"] for _, m in log.messages(logformat.TOPIC_SAMPLE)]
+    assert len(samples) < len(truth) and set(samples) <= {t for t, _ in truth}    # dropped frames have truth too
+    fallen = [m["t"] for _, m in truth if m["fallen"]]
+    assert fallen and fallen[0] > 6.0
+    assert any(m["bridge"] == 0 and m["duty_left"] != 0.0 for _, m in truth)      # it drove before
+    check = htv("replay", str(path), "--check", "--json")
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert json.loads(check.stdout)["mismatches"] == 0
+
+
 def test_inspect_summarises_the_log(ride_log):
     path, summary = ride_log
     proc = htv("inspect", str(path), "--json")
