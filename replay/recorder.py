@@ -3,7 +3,8 @@
 Why a process.  A writer *thread* that encodes JSON holds the GIL, and a control thread
 woken by its next sample then waits up to ``sys.getswitchinterval()`` (5 ms) for it — fifty
 deadlines at 1 kHz.  So the control thread only packs one fixed-layout struct per cycle
-(plain floats and ints; a simulated ride adds one per sample for ``/htv/truth``, :meth:`Recorder.record_truth`) and hands it to a non-blocking pipe: cycles are batched up to
+(plain floats and ints; a simulated ride adds one per sample for ``/htv/truth``,
+:meth:`Recorder.record_truth`) and hands it to a non-blocking pipe: cycles are batched up to
 ``PIPE_BUF`` bytes (about ten; one ``write(2)`` per batch, atomic at that size), events
 and supervisor states go at once with the batch before them.  A child process (``python -c`` running
 :func:`serve_writer`) decodes the structs, builds the JSON messages of
