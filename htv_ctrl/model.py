@@ -345,6 +345,21 @@ def wheel_drive_inertia(model: LinearModel, wheel_radius: float) -> float:
     return float(1.0 / (2.0 * (model.B[1, 0] / wheel_radius - model.B[3, 0])))
 
 
+def check_rider(rider: Rider, where: str = "rider") -> Rider:
+    """``rider`` if its mass is 20–200 kg and its height 1.0–2.3 m; else ConfigError
+    naming ``where``."""
+    if not (20.0 <= rider.mass <= 200.0 and 1.0 <= rider.height <= 2.3):
+        raise ConfigError(f"{where}: mass must be 20-200 kg and height 1.0-2.3 m, "
+                          f"got {rider.mass} kg, {rider.height} m")
+    return rider
+
+
+def rider_of(mass: float, height: float) -> Rider:
+    """The rider of ``mass`` [kg] and ``height`` [m] with the anthropometric shape of
+    :class:`Rider` (checked by :func:`check_rider`), named like "85 kg, 1.75 m"."""
+    return check_rider(Rider(float(mass), float(height), f"{mass:g} kg, {height:g} m"))
+
+
 def load_rider(path: str) -> Rider:
     """A rider from a TOML file with ``mass`` [kg] and ``height`` [m] (and optionally
     ``name``, ``pitch_gyration``, ``yaw_gyration``)."""
@@ -352,7 +367,4 @@ def load_rider(path: str) -> Rider:
         rider = configio.load_toml(Rider, path)
     except ConfigError as err:
         raise ConfigError(f"rider file {path}: {err}") from None
-    if not (20.0 <= rider.mass <= 200.0 and 1.0 <= rider.height <= 2.3):
-        raise ConfigError(f"rider file {path}: mass must be 20-200 kg and height 1.0-2.3 m, "
-                          f"got {rider.mass} kg, {rider.height} m")
-    return rider
+    return check_rider(rider, f"rider file {path}")

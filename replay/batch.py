@@ -17,7 +17,10 @@ after it (:func:`output_paths`).  The runners — :func:`run_serial` (jobs = 1),
 :func:`run_dask` (a ``dask.distributed`` scheduler; the optional ``[cluster]`` extra)
 — call the same job function and return the results in input order, so they agree
 except for the wall-clock ``timing`` and ``report_s`` values.  A bar across the logs
-(:mod:`replay.progress`) advances as each completes.
+(:mod:`replay.progress`) advances as each completes.  The runners take any other
+picklable job too (``job``, a module-level function of one task returning a picklable
+result, and ``label``, the bar's description and unit): ``htv sweep`` runs its rides on them
+(:mod:`replay.sweep`).
 """
 
 from __future__ import annotations
@@ -36,6 +39,8 @@ CONNECT_TIMEOUT_S = 5.0
 WHATIF_SUFFIX = ".whatif.mcap"
 #: what ``--scheduler`` without Dask says
 DASK_MISSING = "--scheduler needs Dask distributed: pip install 'htv[cluster]'"
+#: the progress bar's description and unit for a batch of logs
+LOG_BAR = ("replay", "log")
 
 
 @dataclass(frozen=True)
@@ -159,26 +164,27 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
 
 
 # -- runners --------------------------------------------------------------------------------
-def run_serial(tasks: list[ReplayTask], show: bool | None = None) -> list[dict]:
+def run_serial(tasks: list, show: bool | None = None, job=replay_log,
+               label: tuple[str, str] = LOG_BAR) -> list:
     """Every task in this process, in order (a single log gets a bar over its cycles,
-    several a bar over the logs)."""
-    if len(tasks) == 1:
+    several tasks a bar over the tasks)."""
+    if len(tasks) == 1 and job is replay_log:
         return [replay_log(tasks[0], show)]
-    logs = bar(len(tasks), "replay", "log", show)
+    logs = bar(len(tasks), *label, show)
     results = []
     for task in tasks:
-        results.append(replay_log(task))
+        results.append(job(task))
         logs.update(1)
     logs.close()
     return results
 
 
-def _gather(futures: list, completed, show: bool | None) -> list[dict]:
+def _gather(futures: list, completed, show: bool | None, label: tuple[str, str] = LOG_BAR) -> list:
     """The results of ``futures`` in their order, collected as ``completed(futures)``
-    yields them, with a bar over the logs."""
+    yields them, with a bar over the tasks (``label``: its description and unit)."""
     index = {future: i for i, future in enumerate(futures)}
     results: list = [None] * len(futures)
-    logs = bar(len(futures), "replay", "log", show)
+    logs = bar(len(futures), *label, show)
     try:
         for future in completed(futures):
             results[index[future]] = future.result()
@@ -188,10 +194,11 @@ def _gather(futures: list, completed, show: bool | None) -> list[dict]:
     return results
 
 
-def run_pool(tasks: list[ReplayTask], jobs: int, show: bool | None = None) -> list[dict]:
+def run_pool(tasks: list, jobs: int, show: bool | None = None, job=replay_log,
+             label: tuple[str, str] = LOG_BAR) -> list:
     """Every task in a pool of ``jobs`` worker processes; results in task order."""
     with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
-        return _gather([pool.submit(replay_log, task) for task in tasks], as_completed, show)
+        return _gather([pool.submit(job, task) for task in tasks], as_completed, show, label)
 
 
 def check_scheduler_address(address: str) -> str:
@@ -202,8 +209,8 @@ def check_scheduler_address(address: str) -> str:
     return address
 
 
-def run_dask(tasks: list[ReplayTask], address: str, show: bool | None = None,
-             timeout_s: float = CONNECT_TIMEOUT_S) -> list[dict]:
+def run_dask(tasks: list, address: str, show: bool | None = None, timeout_s: float = CONNECT_TIMEOUT_S,
+             job=replay_log, label: tuple[str, str] = LOG_BAR) -> list:
     """Every task on the Dask distributed scheduler at ``address`` (``tcp://HOST:PORT``);
     results in task order.  The workers open the logs and write the outputs by the
     paths given, so on a cluster those must be paths every worker can reach (absolute,
@@ -223,26 +230,26 @@ def run_dask(tasks: list[ReplayTask], address: str, show: bool | None = None,
         raise ConfigError(f"cannot reach the Dask scheduler at {address}: {message}") from None
     try:
         # pure=False: the same log given twice is two jobs (two futures, two results)
-        return _gather(client.map(replay_log, tasks, pure=False),
-                       lambda futures: dask_completed(futures, loop=client.loop), show)
+        return _gather(client.map(job, tasks, pure=False),
+                       lambda futures: dask_completed(futures, loop=client.loop), show, label)
     finally:
         client.close()
 
 
-def run_batch(tasks: list[ReplayTask], jobs: int = 1, scheduler: str | None = None,
-              show: bool | None = None) -> list[dict]:
-    """``tasks`` on the Dask ``scheduler`` when given, else in ``jobs`` processes
-    (1: this one).  Raises :class:`ConfigError` for ``jobs`` < 1 or both ``jobs`` > 1 and
-    a scheduler."""
+def run_batch(tasks: list, jobs: int = 1, scheduler: str | None = None, show: bool | None = None,
+              job=replay_log, label: tuple[str, str] = LOG_BAR) -> list:
+    """``tasks`` (of ``job``, default :func:`replay_log`) on the Dask ``scheduler`` when
+    given, else in ``jobs`` processes (1: this one).  Raises :class:`ConfigError` for
+    ``jobs`` < 1 or both ``jobs`` > 1 and a scheduler."""
     if jobs < 1:
         raise ConfigError(f"--jobs {jobs}: give at least 1")
     if scheduler is not None:
         if jobs != 1:
             raise ConfigError("--jobs and --scheduler exclude each other (the cluster's workers set the parallelism)")
-        return run_dask(tasks, scheduler, show)
+        return run_dask(tasks, scheduler, show, job=job, label=label)
     if jobs == 1 or len(tasks) == 1:
-        return run_serial(tasks, show)
-    return run_pool(tasks, jobs, show)
+        return run_serial(tasks, show, job, label)
+    return run_pool(tasks, jobs, show, job, label)
 
 
 def totals(results: list[dict]) -> dict:
