@@ -244,7 +244,8 @@ class SimVehicle:
     def _truth(self, t_ns: int, t: float, yaw_error: float) -> SampleTruth:
         plant, drive = self.plant, self.drive
         duty_left, duty_right = drive.duties
-        return SampleTruth(t_ns, t, plant.pitch, plant.pitch_rate, plant.y[SPEED], yaw_error, plant.y[YAW_RATE], plant.fallen, plant.slipping, drive.mode, duty_left, duty_right,
+        return SampleTruth(t_ns, t, plant.pitch, plant.pitch_rate, plant.y[SPEED], yaw_error, plant.y[YAW_RATE],
+                           plant.fallen, plant.slipping, drive.mode, duty_left, duty_right,
                            drive.current_left, drive.current_right)
 
     # -- observation ------------------------------------------------------------------
