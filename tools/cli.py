@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "replay": "tools.replay_cmd",
     "identify": "tools.identify_cmd",
     "tune": "tools.tune_cmd",
+    "sweep": "tools.sweep_cmd",
 }
 
 

@@ -1,0 +1,638 @@
+"""``htv sweep``: closed-loop simulated rides over a matrix, measured by the simulator's truth.
+
+The matrix is riders (mass × height, or rider files) × scenarios × faults × seeds ×
+controllers (named configurations, :data:`CONTROLLERS`).  Each ride (:func:`run_ride`) is
+what ``htv ride --fast`` does on the sim backend: the same :func:`~replay.pipeline.ride_pipeline`,
+the same :class:`~replay.ride.RideLoop` (so it ends as a ride ends, with the loop's safe stop),
+the same ``open_hal("sim", …, faults=…)`` — any ``--fault`` spec works — on an unpaced
+:class:`~htv_hw.sim.hal.SimHal`.  Two taps feed the measure: the vehicle's
+:attr:`~htv_hw.sim.vehicle.SimVehicle.on_sample` gives the truth of every simulated sample
+(:class:`~htv_hw.sim.vehicle.SampleTruth`), and a :class:`RideTrace` in the recorder's place
+gets every cycle (the estimate θ̂, Cθ, Cδ, the mode, the gains) and every event.  Nothing
+is measured from the controller's estimates except what says so (``est_*``).
+
+The rides run on :mod:`replay.batch`'s runners (one process, ``--jobs`` processes, or a
+Dask ``--scheduler``); a ride that raises becomes a row with ``error`` set, never the end of
+the sweep.  :func:`totals` sums the rows; :func:`write_report` writes ``sweep.md``,
+``sweep.json`` and two figures.  Definitions of every field: :data:`RESULT_SCHEMA` and
+docs/sweep.md.  A new per-ride figure goes into :func:`measure` (and the schema).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from htv_ctrl.config import ControllerConfig
+from htv_ctrl.errors import ConfigError
+from htv_ctrl.model import Rider, load_rider, rider_of
+from htv_ctrl.supervisor import Fault, Mode
+from htv_hw.hal import open_hal
+from htv_hw.sim.drive import BridgeMode
+from htv_hw.sim.faults import parse_faults
+from htv_hw.sim.scenario import scenario_preset
+from htv_hw.sim.vehicle import SampleTruth
+from replay import batch
+from replay.pipeline import ride_pipeline
+from replay.ride import RideLoop
+
+#: named controller configurations: the ``--set`` assignments that make each from the default
+#: (another issue adds ``paper`` and ``lqr`` here)
+CONTROLLERS: dict[str, tuple[str, ...]] = {
+    "default": (),
+    # the default with no adaptation: every rate γ of (13)/(16)/(23)/(26) zero, the same start gains
+    "fixed": ("pitch.gamma=0", "pitch.gamma_robust=0", "yaw.gamma=0", "yaw.gamma_robust=0"),
+    "state_feedback": ("regulator=state_feedback",),
+}
+#: the fault entry of a ride without a fault
+NO_FAULT = "none"
+#: |v| below which the vehicle is at rest [m/s] ...
+REST_SPEED_MPS = 0.1
+#: ... held this long [s]
+REST_HOLD_S = 0.5
+#: a motor cut faster than this on a vehicle that has not fallen counts in the totals [m/s]
+CUT_SPEED_MPS = 0.3
+#: events of at least this level are listed per ride (foxglove.LogLevel WARNING) ...
+EVENT_LEVEL = 3
+#: ... except the loop's deadline overruns: host timing, which an unpaced ride does not keep
+#: (counted in ``overruns``)
+OVERRUN_EVENT = "deadline overrun"
+#: at most this many events listed per ride (all are counted)
+EVENTS_LISTED = 20
+#: the progress bar's description and unit
+SWEEP_BAR = ("sweep", "ride")
+_DRIVE = int(BridgeMode.DRIVE)
+_COLUMN = {name: i for i, name in enumerate(SampleTruth._fields)}
+
+
+# -- the matrix ------------------------------------------------------------------------------
+def parse_values(texts, kind=float, what: str = "value") -> list:
+    """The values of ``texts`` (strings, each a comma list of numbers and inclusive ranges
+    ``START:STOP:STEP``; ``START:STOP`` steps by 1): ``kind`` (float or int) values in
+    order.  ConfigError naming ``what`` for a malformed one."""
+    values = []
+    for text in texts:
+        for item in str(text).split(","):
+            item = item.strip()
+            if not item:
+                continue
+            try:
+                parts = [kind(p) for p in item.split(":")]
+            except ValueError:
+                raise ConfigError(f"bad {what} {item!r}: expected a number or START:STOP[:STEP]") from None
+            if len(parts) == 1:
+                values.append(parts[0])
+                continue
+            if len(parts) > 3:
+                raise ConfigError(f"bad {what} range {item!r}: expected START:STOP[:STEP]")
+            start, stop, step = parts if len(parts) == 3 else (*parts, kind(1))
+            if not (step > 0 and stop >= start and all(map(math.isfinite, (start, stop, step)))):
+                raise ConfigError(f"bad {what} range {item!r}: needs STOP >= START and STEP > 0")
+            count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            values += [kind(round(start + i * step, 9)) for i in range(count)]
+    return values
+
+
+def riders(specs, heights) -> list[Rider]:
+    """The riders of ``specs`` (strings: comma lists of masses [kg] and ranges, each at
+    every height of ``heights`` [m], or rider TOML files with their own height)."""
+    out: list[Rider] = []
+    for text in specs:
+        for item in str(text).split(","):
+            item = item.strip()
+            if item.endswith(".toml"):
+                out.append(load_rider(item))
+            elif item:
+                out += [rider_of(mass, height) for mass in parse_values([item], float, "rider mass")
+                        for height in heights]
+    if not out:
+        raise ConfigError("no rider given")
+    return out
+
+
+def fault_entries(texts) -> list[str]:
+    """The fault entries of ``texts`` (each a ``;``-separated list; an entry is any
+    ``--fault`` spec, several faults of one ride joined by commas, or ``none``), each
+    checked."""
+    entries = [part.strip() for text in texts for part in str(text).split(";") if part.strip()]
+    for entry in entries:
+        if entry != NO_FAULT:
+            parse_faults(entry)
+    return entries or [NO_FAULT]
+
+
+def controller_config(name: str, settings=()) -> ControllerConfig:
+    """The configuration of the named controller (:data:`CONTROLLERS`) with the
+    ``settings`` ("KEY=VALUE") applied after its own."""
+    try:
+        own = CONTROLLERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown controller {name!r}: expected one of {', '.join(CONTROLLERS)}") from None
+    return ControllerConfig().with_settings([*own, *settings])
+
+
+@dataclass(frozen=True)
+class SweepTask:
+    """One ride of the sweep: ``rider`` on ``scenario`` with ``fault`` (a ``--fault``
+    spec or ``none``), noise ``seed``, the named ``controller`` with ``settings``
+    applied, for ``duration_s`` [s] of samples."""
+
+    rider: Rider
+    scenario: str
+    fault: str
+    seed: int
+    controller: str
+    duration_s: float
+    settings: tuple[str, ...] = ()
+
+    def identity(self) -> dict:
+        """The fields that name the ride in its row."""
+        return {"rider_kg": self.rider.mass, "height_m": self.rider.height, "rider": self.rider.name,
+                "scenario": self.scenario, "fault": self.fault, "seed": self.seed, "controller": self.controller}
+
+
+def plan(rider_list: list[Rider], scenarios, faults, seeds, controllers, duration_s: float | None = None,
+         settings=()) -> list[SweepTask]:
+    """Every combination, riders outermost; ``duration_s`` None: each scenario's own
+    length.  Checks scenarios, controllers (with ``settings``) and the duration."""
+    if duration_s is not None and not 0.0 < duration_s <= 86400.0:
+        raise ConfigError(f"--duration must be between 0 and 86400 s, got {duration_s}")
+    lengths = {name: scenario_preset(name).duration_s for name in scenarios}
+    for name in controllers:
+        controller_config(name, settings)
+    if not (scenarios and seeds and controllers):
+        raise ConfigError("the sweep needs at least one scenario, seed and controller")
+    return [SweepTask(rider, scenario, fault, int(seed), controller,
+                      lengths[scenario] if duration_s is None else float(duration_s), tuple(settings))
+            for rider in rider_list for scenario in scenarios for fault in faults for seed in seeds
+            for controller in controllers]
+
+
+# -- one ride --------------------------------------------------------------------------------
+@dataclass
+class RideTrace:
+    """What one ride leaves for the measure: the truth of every simulated sample
+    (:meth:`truth`, the vehicle's ``on_sample``) and, standing in for the ride loop's
+    recorder, every cycle and event.  ``drive`` is the vehicle's
+    :class:`~htv_hw.sim.drive.Drive`, read after each cycle's command is written."""
+
+    drive: object
+    truths: list = field(default_factory=list)
+    cycles: list = field(default_factory=list)      # (t_ns, θ̂, Cθ, Cδ, mode)
+    events: list = field(default_factory=list)      # (t_ns, level, name, message)
+    first_state: object = None
+    last_state: object = None
+    last_out: object = None
+    last_bridge: int = int(BridgeMode.COAST)
+    # the recorder's counters, which the ride loop reads: nothing is written, nothing lost
+    drops: int = 0
+    errors: int = 0
+    last_error: str = ""
+
+    def truth(self, sample_truth: SampleTruth) -> None:
+        """Keep one sample's truth."""
+        self.truths.append(sample_truth)
+
+    def record_cycle(self, t_ns, sample, out, timing, state, samples_missed=0, *later) -> None:
+        """The ride loop's per-cycle call (:meth:`replay.recorder.Recorder.record_cycle`;
+        ``later``: arguments a newer loop may add, not measured)."""
+        c = out.cycle
+        self.cycles.append((sample.t_ns, c.theta, c.c_theta, c.c_delta, int(out.decision.mode)))
+        if self.first_state is None:
+            self.first_state = state
+        self.last_state, self.last_out = state, out
+        self.last_bridge = self.drive.mode
+
+    def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
+        """The ride loop's event call."""
+        self.events.append((t_ns, level, name, message))
+
+    def record_supervisor(self, t_ns: int, mode: str, reason: str, flags: int) -> None:
+        """The ride loop's mode-change call: the modes are taken per cycle instead."""
+
+
+def _gains(state) -> dict:
+    """K̂P, K̂D, K of both regulators in ``state`` (a PipelineState)."""
+    ctl = state.controller
+    return {channel: {"kp_hat": r.kp_hat, "kd_hat": r.kd_hat, "k_robust": r.k_robust}
+            for channel, r in (("pitch", ctl.pitch), ("yaw", ctl.yaw))}
+
+
+def _number(x: float) -> float | None:
+    """``x`` as a JSON number; None for NaN or ±inf."""
+    return float(x) if math.isfinite(x) else None
+
+
+def _at_rest(t: np.ndarray, speed: np.ndarray, pitch: np.ndarray, since_s: float,
+             period_s: float) -> tuple[float | None, float | None]:
+    """(time [s], true pitch [rad]) of the first moment from ``since_s`` on at which |v|
+    stays below :data:`REST_SPEED_MPS` for :data:`REST_HOLD_S`; (None, None) if never."""
+    hold = max(1, int(round(REST_HOLD_S / period_s)))
+    slow = np.abs(speed) < REST_SPEED_MPS
+    if len(slow) < hold:
+        return None, None
+    run = np.concatenate(([0], np.cumsum(slow)))
+    resting = (run[hold:] - run[:-hold]) == hold          # samples k..k+hold-1 all slow
+    candidates = np.flatnonzero(resting & (t[:len(resting)] >= since_s))
+    if not len(candidates):
+        return None, None
+    k = candidates[0]
+    return float(t[k]), float(pitch[k])
+
+
+def _cuts(truth: np.ndarray, trace: RideTrace, end_bridge: int, mode_at: dict) -> list[dict]:
+    """Every motor cut: the bridges stop driving (brake or coast) after driving.  A cut
+    at sample k is decided after sample k (the bridges change over the next period), at
+    that sample's true speed; ``cause`` the supervisor's mode at that cycle, ``loop``
+    (no cycle: the ride loop's own stop on a lost stream) or ``ride end`` (the loop's
+    safe stop when the ride ends while driving)."""
+    bridge = truth[:, _COLUMN["bridge"]].astype(int)
+    after = np.append(bridge[1:], end_bridge)           # what the bridges did after each sample
+    powered = after == _DRIVE
+    cut_at = np.flatnonzero(powered[:-1] & ~powered[1:]) + 1
+    cuts = []
+    last = len(after) - 1
+    for k in cut_at:
+        t_ns = int(truth[k, _COLUMN["t_ns"]])
+        if k == last and trace.last_bridge == _DRIVE:
+            cause = "ride end"
+        elif t_ns in mode_at:
+            cause = Mode(mode_at[t_ns]).name
+        else:
+            cause = "loop"
+        cuts.append({"t_s": float(truth[k, _COLUMN["t"]]), "speed_mps": float(truth[k, _COLUMN["speed"]]),
+                     "fallen": bool(truth[k, _COLUMN["fallen"]]), "cause": cause})
+    return cuts
+
+
+def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, period_s: float) -> dict:
+    """The row of one ride (:data:`RESULT_SCHEMA`) from its ``trace``, the ride loop's
+    ``summary``, the bridges' mode after the loop's safe stop and the sample period [s]."""
+    truth = np.array(trace.truths, dtype=float)
+    col = {name: truth[:, i] for name, i in _COLUMN.items()}
+    t, pitch, speed, fallen = col["t"], col["pitch"], col["speed"], col["fallen"] > 0.5
+    cycles = np.array([c[:4] for c in trace.cycles], dtype=float).reshape(-1, 4)
+    mode_at = {c[0]: c[4] for c in trace.cycles}
+    cuts = _cuts(truth, trace, end_bridge, mode_at)
+    # on the ground and driven: the bridges drove with a nonzero duty over the period after a fallen sample
+    after = np.append(truth[1:, [_COLUMN["bridge"], _COLUMN["duty_left"], _COLUMN["duty_right"]]],
+                      [[end_bridge, 0.0, 0.0]], axis=0)
+    driven = (after[:, 0] == _DRIVE) & ((after[:, 1] != 0.0) | (after[:, 2] != 0.0))
+    fault_start = (None if task.fault == NO_FAULT
+                   else min(spec.t_start for spec in parse_faults(task.fault)))
+    rest_t, rest_pitch = (None, None) if fault_start is None else _at_rest(t, speed, pitch, fault_start, period_s)
+    theta_hat, c_theta, c_delta = cycles[:, 1], cycles[:, 2], cycles[:, 3]
+    finite = np.isfinite(theta_hat)
+    index = np.searchsorted(col["t_ns"], cycles[:, 0])      # each cycle's sample in the truth
+    error = theta_hat[finite] - pitch[index[finite]]
+    torques = np.isfinite(c_theta) & np.isfinite(c_delta)
+    warnings = [e for e in trace.events if e[1] >= EVENT_LEVEL and not e[3].startswith(OVERRUN_EVENT)]
+    latched = trace.last_out.supervisor_state.faults if trace.last_out is not None else 0
+    return {
+        **task.identity(),
+        "duration_s": task.duration_s,
+        "fell": bool(fallen.any()),
+        "fell_at_s": float(t[np.argmax(fallen)]) if fallen.any() else None,
+        "driven_on_ground_s": float(np.count_nonzero(fallen & driven) * period_s),
+        "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if not c["fallen"]), default=0.0),
+        "cuts": cuts,
+        "final_mode": summary["final_mode"],
+        "faults": list(dict.fromkeys(name for _, _, name, _ in warnings)),
+        "latched_faults": [f.name for f in Fault if latched & f],
+        "ride_faults": summary["faults"],
+        "events": [{"t_s": t_ns * 1e-9, "level": level, "name": name, "message": message}
+                   for t_ns, level, name, message in warnings[:EVENTS_LISTED]],
+        "warning_events": len(warnings),
+        "fault_start_s": fault_start,
+        "time_to_rest_s": None if rest_t is None else rest_t - fault_start,
+        "pitch_at_rest_deg": None if rest_pitch is None else math.degrees(rest_pitch),
+        "max_abs_true_pitch_deg": math.degrees(float(np.max(np.abs(pitch)))),
+        "true_pitch_iae": float(np.sum(np.abs(pitch)) * period_s),
+        "est_pitch_iae": float(np.sum(np.abs(theta_hat[finite])) * period_s),
+        "est_rms_error_deg": _number(math.degrees(math.sqrt(np.mean(error * error)))) if len(error) else None,
+        "yaw_iae": float(np.sum(np.abs(col["yaw_error"])) * period_s),
+        "effort": float(np.sum(c_theta[torques] ** 2 + c_delta[torques] ** 2) * period_s),
+        "gains_start": _gains(trace.first_state) if trace.first_state is not None else None,
+        "gains_end": _gains(trace.last_state) if trace.last_state is not None else None,
+        "cycles": summary["cycles"],
+        "overruns": summary["overruns"],
+        "simulated_s": float(t[-1]),
+    }
+
+
+def ride_once(task: SweepTask) -> dict:
+    """Ride ``task`` as ``htv ride --fast`` would and measure it (:func:`measure`)."""
+    started = time.perf_counter()
+    config = controller_config(task.controller, task.settings)
+    pipeline = ride_pipeline(config)
+    faults = () if task.fault == NO_FAULT else task.fault
+    with open_hal("sim", rate_hz=config.rate_hz, paced=False, rider=task.rider, scenario=task.scenario,
+                  seed=task.seed, faults=faults) as hal:
+        trace = RideTrace(hal.vehicle.drive)
+        hal.vehicle.on_sample = trace.truth
+        summary = RideLoop(hal, pipeline, trace).run(task.duration_s)   # ends with the loop's safe stop
+        row = measure(task, trace, summary, hal.vehicle.drive.mode, hal.vehicle.period_ns * 1e-9)
+    row["wall_s"] = time.perf_counter() - started
+    return row
+
+
+def run_ride(task: SweepTask) -> dict:
+    """:func:`ride_once`, or for a ride that raises, its identity with ``error`` (one
+    line): one broken ride never stops a sweep."""
+    try:
+        row = ride_once(task)
+    except Exception as err:  # noqa: BLE001 - any failure of one ride is that ride's result
+        return {**task.identity(), "error": f"{type(err).__name__}: {err}".splitlines()[0]}
+    row["error"] = None
+    return row
+
+
+# -- the result's schema -----------------------------------------------------------------------
+def _num(description: str, nullable: bool = False) -> dict:
+    return {"type": ["number", "null"] if nullable else "number", "description": description}
+
+
+def _gain_set(description: str) -> dict:
+    channel = {"type": "object", "required": ["kp_hat", "kd_hat", "k_robust"],
+               "properties": {"kp_hat": _num("K̂P [N·m/rad]"), "kd_hat": _num("K̂D [N·m·s/rad]"),
+                              "k_robust": _num("robust gain K [N·m]")}}
+    return {"type": ["object", "null"], "description": description, "required": ["pitch", "yaw"],
+            "properties": {"pitch": channel, "yaw": channel}}
+
+
+_IDENTITY = {
+    "rider_kg": _num("rider mass [kg]"),
+    "height_m": _num("rider height [m]"),
+    "rider": {"type": "string", "description": "the rider's name"},
+    "scenario": {"type": "string", "description": "the scenario preset"},
+    "fault": {"type": "string", "description": "the --fault spec of the ride, or none"},
+    "seed": {"type": "integer", "description": "the simulated vehicle's seed"},
+    "controller": {"type": "string", "description": "the named configuration (CONTROLLERS)"},
+    "error": {"type": ["string", "null"], "description": "why the ride could not be measured (one line); "
+                                                         "null for a ride that ran"},
+}
+_METRICS = {
+    "duration_s": _num("ride length asked for [s]"),
+    "fell": {"type": "boolean", "description": "the footplate touched the ground (simulator truth)"},
+    "fell_at_s": _num("simulated time of the ground contact [s]", nullable=True),
+    "driven_on_ground_s": _num("time the bridges drove with a nonzero duty, no brake, after ground contact [s]"),
+    "max_cut_speed_mps": _num("largest |true speed| at a motor cut (bridges from driving to brake or off) on "
+                              "a vehicle that had not fallen [m/s]; 0 if none"),
+    "cuts": {"type": "array", "description": "every motor cut: t_s [s], speed_mps [m/s], fallen, cause (the "
+                                             "supervisor's mode, loop, or ride end)"},
+    "final_mode": {"type": "string", "description": "the supervisor's mode at the end"},
+    "faults": {"type": "array", "items": {"type": "string"},
+               "description": "names of the events of level >= warning, in order of first occurrence "
+                              "(deadline overruns left out)"},
+    "latched_faults": {"type": "array", "items": {"type": "string"},
+                       "description": "the supervisor's latched faults at the end"},
+    "ride_faults": {"type": "array", "items": {"type": "string"},
+                    "description": "why the ride loop ended early (its summary's faults)"},
+    "events": {"type": "array", "description": "the first events of level >= warning: t_s, level, name, message"},
+    "warning_events": {"type": "integer", "description": "events of level >= warning [1]"},
+    "fault_start_s": _num("the fault's (earliest) start [s]; null without a fault", nullable=True),
+    "time_to_rest_s": _num("from the fault's start to the first moment |v| < 0.1 m/s held 0.5 s [s]; null "
+                           "without a fault or never", nullable=True),
+    "pitch_at_rest_deg": _num("true pitch at that moment [°]", nullable=True),
+    "max_abs_true_pitch_deg": _num("largest |true pitch| [°]"),
+    "true_pitch_iae": _num("∫|θ| dt of the true pitch [rad·s]"),
+    "est_pitch_iae": _num("∫|θ̂| dt of the estimate [rad·s]"),
+    "est_rms_error_deg": _num("rms of θ̂ − θ over the cycles [°]", nullable=True),
+    "yaw_iae": _num("∫|δ − δ_ref| dt of the true yaw error [rad·s]"),
+    "effort": _num("∫(Cθ² + Cδ²) dt of the commanded torques [N²·m²·s]"),
+    "gains_start": _gain_set("both regulators' gains after the first cycle (before arming: the start gains)"),
+    "gains_end": _gain_set("both regulators' gains after the last cycle"),
+    "cycles": {"type": "integer", "description": "control cycles run [1]"},
+    "overruns": {"type": "integer", "description": "cycles over the deadline (host timing) [1]"},
+    "simulated_s": _num("simulated time of the last sample [s]"),
+    "wall_s": _num("wall time of the ride [s]"),
+}
+_COUNTS = {"type": "object", "required": ["rides", "falls", "driven_on_ground", "cuts_at_speed", "max_cut_speed_mps",
+                                           "never_at_rest", "max_time_to_rest_s", "max_abs_pitch_at_rest_deg"]}
+#: the JSON Schema of ``htv sweep --json`` (draft 2020-12)
+RESULT_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "htv.Sweep",
+    "type": "object",
+    "required": ["rides", "totals"],
+    "properties": {
+        "rides": {"type": "array", "items": {
+            "type": "object", "properties": {**_IDENTITY, **_METRICS}, "required": list(_IDENTITY),
+            "if": {"properties": {"error": {"type": "null"}}},
+            "then": {"required": list(_METRICS)}}},
+        "totals": {"type": "object",
+                   "required": ["rides", "errors", "falls", "driven_on_ground", "cuts_at_speed",
+                                "cut_speed_threshold_mps", "by_fault", "by_controller", "spread", "wall_s"],
+                   "properties": {
+                       "by_fault": {"type": "object", "additionalProperties": _COUNTS},
+                       "by_controller": {"type": "object", "additionalProperties": _COUNTS},
+                       "spread": {"type": "object", "additionalProperties": {"type": "number"},
+                                  "description": "(max − min)/mean of the true-pitch IAE over the riders, keyed "
+                                                 "CONTROLLER/SCENARIO/HEIGHT, rides without a fault"}}},
+    },
+}
+
+
+# -- the sweep -------------------------------------------------------------------------------
+def _max(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return max(values) if values else None
+
+
+def _fault_totals(rows: list[dict]) -> dict:
+    """Falls, rides driven on the ground, cuts at speed, time to rest and pitch at rest of ``rows``."""
+    return {
+        "rides": len(rows),
+        "falls": sum(r["fell"] for r in rows),
+        "driven_on_ground": sum(r["driven_on_ground_s"] > 0 for r in rows),
+        "cuts_at_speed": sum(r["max_cut_speed_mps"] > CUT_SPEED_MPS for r in rows),
+        "max_cut_speed_mps": _max(r["max_cut_speed_mps"] for r in rows) or 0.0,
+        "never_at_rest": sum(r["fault"] != NO_FAULT and r["time_to_rest_s"] is None for r in rows),
+        "max_time_to_rest_s": _max(r["time_to_rest_s"] for r in rows),
+        "max_abs_pitch_at_rest_deg": _max(None if r["pitch_at_rest_deg"] is None else abs(r["pitch_at_rest_deg"])
+                                          for r in rows),
+    }
+
+
+def spread(rows: list[dict]) -> dict[str, float]:
+    """The rider-to-rider spread (max − min)/mean of the true-pitch IAE, keyed
+    ``CONTROLLER/SCENARIO/HEIGHT``, over the rides without a fault (each rider's IAE
+    the mean over its seeds); only where at least two riders rode."""
+    per_rider: dict[str, dict[tuple, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        if r["fault"] == NO_FAULT:
+            key = f"{r['controller']}/{r['scenario']}/{r['height_m']:g}"
+            per_rider[key][(r["rider_kg"], r["rider"])].append(r["true_pitch_iae"])
+    out = {}
+    for key, by_rider in per_rider.items():
+        if len(by_rider) >= 2:
+            iae = [float(np.mean(v)) for v in by_rider.values()]
+            out[key] = (max(iae) - min(iae)) / float(np.mean(iae))
+    return out
+
+
+def totals(rows: list[dict]) -> dict:
+    """The sweep's totals (:data:`RESULT_SCHEMA`): counts over the rides that ran, per
+    fault and per controller, and the rider-to-rider :func:`spread`."""
+    done = [r for r in rows if r["error"] is None]
+    by_fault, by_controller = defaultdict(list), defaultdict(list)
+    for r in done:
+        by_fault[r["fault"]].append(r)
+        by_controller[r["controller"]].append(r)
+    walls = [r["wall_s"] for r in done]
+    return {
+        "rides": len(rows),
+        "errors": len(rows) - len(done),
+        "falls": sum(r["fell"] for r in done),
+        "driven_on_ground": sum(r["driven_on_ground_s"] > 0 for r in done),
+        "cuts_at_speed": sum(r["max_cut_speed_mps"] > CUT_SPEED_MPS for r in done),
+        "cut_speed_threshold_mps": CUT_SPEED_MPS,
+        "by_fault": {fault: _fault_totals(group) for fault, group in by_fault.items()},
+        "by_controller": {name: _fault_totals(group) for name, group in by_controller.items()},
+        "spread": spread(done),
+        "simulated_s": sum(r["simulated_s"] for r in done),
+        "ride_wall_s": {"mean": float(np.mean(walls)) if walls else None, "max": _max(walls)},
+    }
+
+
+def sweep(tasks: list[SweepTask], jobs: int = 1, scheduler: str | None = None, show: bool | None = None) -> dict:
+    """Ride every task (:mod:`replay.batch`'s runners); ``{"rides": [...], "totals": {...}}``
+    with ``wall_s``, the whole sweep's wall time, in the totals."""
+    started = time.perf_counter()
+    rows = batch.run_batch(tasks, jobs, scheduler, show, job=run_ride, label=SWEEP_BAR)
+    result = {"rides": rows, "totals": totals(rows)}
+    result["totals"]["wall_s"] = time.perf_counter() - started
+    return result
+
+
+# -- the report ------------------------------------------------------------------------------
+REPORT_FILES = ("sweep.md", "sweep.json", "iae.png", "faults.png")
+
+
+def _cell(x, digits: int = 3) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def _table(header: list[str], rows: list[list]) -> list[str]:
+    return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows])
+
+
+def markdown(result: dict) -> str:
+    """The sweep as Markdown: totals, per fault, spread, then one row per ride."""
+    t = result["totals"]
+    lines = ["# htv sweep", "",
+             f"{t['rides']} rides ({t['errors']} errors): {t['falls']} falls, {t['driven_on_ground']} driven on the "
+             f"ground, {t['cuts_at_speed']} motor cuts above {t['cut_speed_threshold_mps']:g} m/s on a vehicle "
+             f"that had not fallen; {t['simulated_s']:.0f} s simulated in {t['wall_s']:.1f} s.", "",
+             "## Per fault", ""]
+    counts = ["rides", "falls", "driven_on_ground", "cuts_at_speed", "max_cut_speed_mps", "never_at_rest",
+              "max_time_to_rest_s", "max_abs_pitch_at_rest_deg"]
+    lines += _table(["fault", "rides", "falls", "driven on ground", "cuts at speed", "max cut speed [m/s]",
+                     "never at rest", "max time to rest [s]", "max abs pitch at rest [deg]"],
+                    [[fault] + [c[k] for k in counts] for fault, c in t["by_fault"].items()])
+    lines += ["", "## Per controller", ""]
+    lines += _table(["controller", "rides", "falls", "driven on ground", "cuts at speed", "max cut speed [m/s]",
+                     "never at rest", "max time to rest [s]", "max abs pitch at rest [deg]"],
+                    [[name] + [c[k] for k in counts] for name, c in t["by_controller"].items()])
+    lines += ["", "## Rider-to-rider spread of the true-pitch IAE (no fault)", ""]
+    lines += _table(["controller/scenario/height", "(max - min)/mean"], [[k, v] for k, v in t["spread"].items()])
+    lines += ["", "## Rides", ""]
+    lines += _table(["rider [kg]", "height [m]", "scenario", "fault", "seed", "controller", "fell at [s]",
+                     "driven on ground [s]", "max cut speed [m/s]", "final mode", "time to rest [s]",
+                     "pitch at rest [deg]", "max abs pitch [deg]", "pitch IAE [rad*s]", "error"],
+                    [[r["rider_kg"], r["height_m"], r["scenario"], r["fault"], r["seed"], r["controller"]]
+                     + ([r["fell_at_s"], r["driven_on_ground_s"], r["max_cut_speed_mps"], r["final_mode"],
+                         r["time_to_rest_s"], r["pitch_at_rest_deg"], r["max_abs_true_pitch_deg"],
+                         r["true_pitch_iae"], None] if r["error"] is None else [None] * 8 + [r["error"]])
+                     for r in result["rides"]])
+    return "\n".join(lines) + "\n"
+
+
+def _iae_figure(rows: list[dict], path: Path) -> None:
+    """True-pitch IAE against rider mass, a line per controller/scenario/height/fault
+    (each rider's mean over its seeds)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    lines: dict[str, dict[float, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        lines[f"{r['controller']}/{r['scenario']}/{r['height_m']:g} m/{r['fault']}"][r["rider_kg"]].append(
+            r["true_pitch_iae"])
+    fig = Figure(figsize=(9, 5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for name, by_mass in sorted(lines.items()):
+        masses = sorted(by_mass)
+        ax.plot(masses, [np.mean(by_mass[m]) for m in masses], marker="o", label=name)
+    ax.set_xlabel("rider mass [kg]")
+    ax.set_ylabel("true-pitch IAE [rad*s]")
+    ax.set_title("true-pitch IAE per rider (mean over seeds)")
+    if lines:
+        ax.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, format="png", dpi=90)
+
+
+def _faults_figure(by_fault: dict, path: Path) -> None:
+    """Per fault: falls, rides driven on the ground and cuts at speed (bars), and the
+    longest time to rest."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    names = list(by_fault)
+    x = np.arange(len(names))
+    fig = Figure(figsize=(max(6, 1.2 * len(names) + 3), 7))
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    for i, (key, label) in enumerate((("falls", "falls"), ("driven_on_ground", "driven on the ground"),
+                                      ("cuts_at_speed", f"cuts > {CUT_SPEED_MPS:g} m/s"))):
+        top.bar(x + (i - 1) * 0.25, [by_fault[n][key] for n in names], width=0.25, label=label)
+    top.set_ylabel("rides")
+    top.legend(fontsize=8)
+    bottom.bar(x, [by_fault[n]["max_time_to_rest_s"] or 0.0 for n in names], width=0.5)
+    bottom.set_ylabel("max time to rest [s]")
+    bottom.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, format="png", dpi=90)
+
+
+def check_report(out_dir, force: bool = False) -> Path:
+    """``out_dir`` as a Path if a report may be written there (checked before the
+    rides, so a long sweep never fails at its end); ConfigError when it is a file or
+    holds a report file and not ``force``."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--report {out} is a file, not a directory")
+    existing = [name for name in REPORT_FILES if (out / name).exists()]
+    if existing and not force:
+        raise ConfigError(f"--report {out} already holds {existing[0]} (use --force to overwrite it)")
+    return out
+
+
+def write_report(result: dict, out_dir, force: bool = False) -> list[str]:
+    """:data:`REPORT_FILES` in ``out_dir`` (created; :func:`check_report`); ConfigError
+    when the directory cannot be made.  Returns the paths written."""
+    out = check_report(out_dir, force)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"cannot create report directory {out}: {err.strerror or err}") from None
+    done = [r for r in result["rides"] if r["error"] is None]
+    (out / "sweep.md").write_text(markdown(result))
+    (out / "sweep.json").write_text(json.dumps(result, indent=1))
+    _iae_figure(done, out / "iae.png")
+    _faults_figure(result["totals"]["by_fault"], out / "faults.png")
+    return [str(out / name) for name in REPORT_FILES]
