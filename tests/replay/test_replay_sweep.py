@@ -1,0 +1,170 @@
+"""The sweep: its matrix, its measures on rides whose answer is known, its schema, its runners."""
+
+import math
+
+import jsonschema
+import numpy as np
+import pytest
+
+from htv_ctrl.config import ControllerConfig
+from htv_ctrl.errors import ConfigError
+from htv_ctrl.model import rider_of
+from htv_hw.sim.drive import BridgeMode
+from htv_hw.sim.plant import PlantParams
+from htv_hw.sim.vehicle import SampleTruth
+from replay import sweep
+
+#: the per-ride fields issue 9 names, exactly
+ISSUE_FIELDS = ("rider_kg", "height_m", "scenario", "fault", "seed", "controller", "fell", "fell_at_s",
+                "driven_on_ground_s", "max_cut_speed_mps", "final_mode", "faults", "time_to_rest_s",
+                "pitch_at_rest_deg", "max_abs_true_pitch_deg", "true_pitch_iae", "est_pitch_iae",
+                "est_rms_error_deg", "yaw_iae", "effort", "gains_start", "gains_end")
+PUSH = "chassis:push=800@3"
+CONTACT_DEG = math.degrees(PlantParams.__dataclass_fields__["ground_contact_angle"].default)
+
+
+@pytest.fixture(scope="module")
+def result():
+    """Two riders standing (6 s): healthy and toppled by an 800 N push at 3 s, plus a ride that cannot run."""
+    tasks = sweep.plan([rider_of(55, 1.75), rider_of(95, 1.75)], ["stand"], ["none", PUSH], [0], ["default"], 6.0)
+    broken = sweep.SweepTask(rider_of(70, 1.75), "no-such-scenario", "none", 0, "default", 6.0)
+    return sweep.sweep(tasks + [broken])
+
+
+def _rides(result, fault):
+    return [r for r in result["rides"] if r["fault"] == fault and r["error"] is None]
+
+
+def test_the_result_follows_its_schema_with_every_field_the_issue_names(result):
+    jsonschema.Draft202012Validator.check_schema(sweep.RESULT_SCHEMA)
+    jsonschema.validate(result, sweep.RESULT_SCHEMA)
+    for ride in result["rides"][:-1]:
+        assert set(ISSUE_FIELDS) <= set(ride) and ride["error"] is None
+        for name in ("gains_start", "gains_end"):
+            assert set(ride[name]) == {"pitch", "yaw"} and set(ride[name]["pitch"]) == {"kp_hat", "kd_hat", "k_robust"}
+    assert len(result["rides"]) == 5
+
+
+def test_a_ride_that_cannot_run_is_an_error_row_not_the_end_of_the_sweep(result):
+    broken = result["rides"][-1]
+    assert broken["scenario"] == "no-such-scenario" and "unknown scenario" in broken["error"]
+    assert "\n" not in broken["error"]
+    assert result["totals"]["rides"] == 5 and result["totals"]["errors"] == 1
+
+
+def test_a_healthy_stand_ride_stays_up_and_is_never_driven_on_the_ground(result):
+    for ride in _rides(result, "none"):
+        assert not ride["fell"] and ride["fell_at_s"] is None and ride["driven_on_ground_s"] == 0.0
+        assert ride["max_abs_true_pitch_deg"] < 5.0
+        assert ride["time_to_rest_s"] is None           # no fault, no time to rest
+        assert ride["est_rms_error_deg"] < 3.0          # the estimate follows the truth
+        # the ride ends with the loop's safe stop: one cut, at the last sample's speed, slow in a stand ride
+        assert [c["cause"] for c in ride["cuts"]] == ["ride end"]
+        assert ride["cuts"][0]["t_s"] == pytest.approx(6.0) and ride["max_cut_speed_mps"] < sweep.CUT_SPEED_MPS
+        assert ride["gains_start"]["pitch"]["kp_hat"] == pytest.approx(ride["gains_end"]["pitch"]["kp_hat"],
+                                                                       rel=0.01)
+
+
+def test_an_800_newton_push_topples_it_after_the_push(result):
+    for ride in _rides(result, PUSH):
+        assert ride["fell"] and 3.0 < ride["fell_at_s"] < 4.0
+        assert ride["max_abs_true_pitch_deg"] == pytest.approx(CONTACT_DEG)   # it lies on its footplate
+        assert ride["final_mode"] == "FALLEN"
+        assert ride["fault_start_s"] == 3.0
+        assert ride["max_cut_speed_mps"] == 0.0        # the only cut came after the fall
+        assert all(c["fallen"] for c in ride["cuts"])
+    totals = result["totals"]
+    assert totals["falls"] == 2 and totals["by_fault"][PUSH]["falls"] == 2
+    assert totals["by_fault"]["none"]["falls"] == 0
+
+
+
+def test_the_spread_is_rider_to_rider_over_the_healthy_rides(result):
+    iae = [r["true_pitch_iae"] for r in _rides(result, "none")]
+    assert result["totals"]["spread"] == {"default/stand/1.75": pytest.approx((max(iae) - min(iae)) / np.mean(iae))}
+
+
+def _truth(k, speed=0.0, pitch=0.0, bridge=BridgeMode.DRIVE, duty=0.2, fallen=False):
+    return SampleTruth(5_000_000 * (k + 1), 0.005 * (k + 1), pitch, 0.0, speed, 0.0, 0.0, fallen, False,
+                       int(bridge), duty if bridge == BridgeMode.DRIVE else 0.0,
+                       duty if bridge == BridgeMode.DRIVE else 0.0, 0.0, 0.0)
+
+
+def test_a_cut_is_timed_at_the_sample_after_which_the_bridges_stopped_driving():
+    # bridges: drive over the periods ending at samples 0-2, brake from sample 3 on (decided after sample 2)
+    truths = [_truth(k, speed=1.0 - 0.1 * k, bridge=BridgeMode.DRIVE if k < 3 else BridgeMode.BRAKE)
+              for k in range(6)]
+    trace = sweep.RideTrace(drive=None, truths=truths, last_bridge=int(BridgeMode.BRAKE))
+    cuts = sweep._cuts(np.array(truths, dtype=float), trace, int(BridgeMode.BRAKE), {15_000_000: 6})
+    assert cuts == [{"t_s": pytest.approx(0.015), "speed_mps": pytest.approx(0.8), "fallen": False,
+                     "cause": "FALLEN"}]
+    # still driving at the end: the loop's safe stop is the cut, at the last sample
+    driving = [_truth(k, speed=1.2) for k in range(4)]
+    trace = sweep.RideTrace(drive=None, truths=driving, last_bridge=int(BridgeMode.DRIVE))
+    cuts = sweep._cuts(np.array(driving, dtype=float), trace, int(BridgeMode.BRAKE), {})
+    assert [(c["t_s"], c["speed_mps"], c["cause"]) for c in cuts] == [(pytest.approx(0.02), 1.2, "ride end")]
+
+
+def test_rest_is_the_first_moment_from_the_fault_on_that_stays_slow_for_half_a_second():
+    t = np.arange(1, 801) * 0.005                      # 4 s at 200 Hz
+    speed = np.where(t < 1.0, 1.0, 0.05)
+    speed[(t > 1.2) & (t < 1.3)] = 0.2                 # a last roll: not at rest yet
+    pitch = np.radians(np.where(t < 2.0, 3.0, 1.0))
+    rest_t, rest_pitch = sweep._at_rest(t, speed, pitch, 0.5, 0.005)
+    assert rest_t == pytest.approx(1.3) and rest_pitch == pytest.approx(math.radians(3.0))
+    assert sweep._at_rest(t, speed, pitch, 3.6, 0.005) == (None, None)   # too little ride left to hold
+    assert sweep._at_rest(t, np.ones_like(t), pitch, 0.0, 0.005) == (None, None)
+
+
+def test_ranges_are_inclusive_and_lists_and_repeats_add_up():
+    assert sweep.parse_values(["45:130:5"]) == [45.0 + 5 * i for i in range(18)]
+    assert sweep.parse_values(["0:2"], int) == [0, 1, 2]
+    assert sweep.parse_values(["1.55,1.75", "1.95"]) == [1.55, 1.75, 1.95]
+    assert sweep.parse_values(["1.55:1.95:0.2"]) == [1.55, 1.75, 1.95]
+
+
+@pytest.mark.parametrize("text, words", [("a:b", "bad seed"), ("5:1", "STOP >= START"), ("1:2:0", "STEP > 0"),
+                                         ("1:2:3:4", "START:STOP[:STEP]")])
+def test_a_bad_range_is_one_config_error(text, words):
+    with pytest.raises(ConfigError, match=words.replace("[", r"\[").replace("]", r"\]")):
+        sweep.parse_values([text], int, "seed")
+
+
+def test_riders_of_every_mass_and_height_and_rider_files(tmp_path):
+    riders = sweep.riders(["45:130:85"], [1.55, 1.95])
+    assert [(r.mass, r.height) for r in riders] == [(45, 1.55), (45, 1.95), (130, 1.55), (130, 1.95)]
+    path = tmp_path / "tall.toml"
+    path.write_text("mass = 120\nheight = 2.05\n")
+    assert [(r.mass, r.height) for r in sweep.riders([f"60,{path}"], [1.75])] == [(60, 1.75), (120, 2.05)]
+    with pytest.raises(ConfigError, match="20-200 kg"):
+        sweep.riders(["300"], [1.75])
+
+
+def test_fault_entries_split_on_semicolons_and_are_checked():
+    assert sweep.fault_entries(["none;tilt:disconnect@8, gyro:bias=0.1@8", "chassis:push=600@8"]) == [
+        "none", "tilt:disconnect@8, gyro:bias=0.1@8", "chassis:push=600@8"]
+    assert sweep.fault_entries([]) == ["none"]
+    with pytest.raises(ConfigError, match="unknown fault kind"):
+        sweep.fault_entries(["gyro:melt@1"])
+
+
+def test_named_controllers():
+    default, fixed = sweep.controller_config("default"), sweep.controller_config("fixed")
+    assert default == ControllerConfig()
+    for channel in ("pitch", "yaw"):
+        assert getattr(fixed, channel).gamma == 0.0 and getattr(fixed, channel).gamma_robust == 0.0
+        for key in ("kp_init", "kd_init", "k_robust_init", "omega_n", "xi"):
+            assert getattr(getattr(fixed, channel), key) == getattr(getattr(default, channel), key)
+    assert sweep.controller_config("state_feedback").regulator == "state_feedback"
+    assert sweep.controller_config("fixed", ["pitch.omega_n=6"]).pitch.omega_n == 6.0
+    with pytest.raises(ConfigError, match="unknown controller"):
+        sweep.controller_config("paperish")
+
+
+def test_processes_give_the_rows_one_process_gives():
+    tasks = sweep.plan([rider_of(70, 1.75)], ["stand"], ["tilt:glitch=35@1-1.2"], [0, 1], ["default"], 2.5)
+    serial, pool = sweep.sweep(tasks), sweep.sweep(tasks, jobs=2)
+
+    def simulated(rows):   # without the host's timing: wall time and deadline overruns
+        return [{k: v for k, v in r.items() if k not in ("wall_s", "overruns")} for r in rows]
+    assert simulated(serial["rides"]) == simulated(pool["rides"])
