@@ -252,12 +252,11 @@ def _cuts(truth: np.ndarray, trace: RideTrace, end_bridge: int, mode_at: dict) -
     that sample's true speed; ``cause`` the supervisor's mode at that cycle, ``loop``
     (no cycle: the ride loop's own stop on a lost stream) or ``ride end`` (the loop's
     safe stop when the ride ends while driving)."""
-    bridge = truth[:, _COLUMN["bridge"]].astype(int)
-    after = np.append(bridge[1:], end_bridge)           # what the bridges did after each sample
-    powered = after == _DRIVE
-    cut_at = np.flatnonzero(powered[:-1] & ~powered[1:]) + 1
+    # what the bridges did over each period: up to each sample, then after the last one
+    powered = np.append(truth[:, _COLUMN["bridge"]].astype(int), end_bridge) == _DRIVE
+    cut_at = np.flatnonzero(powered[:-1] & ~powered[1:])   # driving up to sample k, not after it
     cuts = []
-    last = len(after) - 1
+    last = len(truth) - 1
     for k in cut_at:
         t_ns = int(truth[k, _COLUMN["t_ns"]])
         if k == last and trace.last_bridge == _DRIVE:
@@ -269,6 +268,24 @@ def _cuts(truth: np.ndarray, trace: RideTrace, end_bridge: int, mode_at: dict) -
         cuts.append({"t_s": float(truth[k, _COLUMN["t"]]), "speed_mps": float(truth[k, _COLUMN["speed"]]),
                      "fallen": bool(truth[k, _COLUMN["fallen"]]), "cause": cause})
     return cuts
+
+
+#: how a ride fell (``fall_kind``), from the bridges at the ground contact and the last cut before it
+FALL_KINDS = ("driven", "motors off at speed", "motors off at rest", "never driven")
+
+
+def _fall_kind(truth: np.ndarray, k: int, cuts: list[dict]) -> str:
+    """How the vehicle came to fall at sample ``k``: the bridges drove over the period
+    that ended there (``driven``); else by the last cut before it, at |v| of at least
+    :data:`REST_SPEED_MPS` (``motors off at speed``) or below (``motors off at rest``: a
+    stop whose rider stayed on — the simulated rider never steps off); or the motors
+    never drove (``never driven``)."""
+    if int(truth[k, _COLUMN["bridge"]]) == _DRIVE:
+        return FALL_KINDS[0]
+    before = [c for c in cuts if c["t_s"] < truth[k, _COLUMN["t"]]]
+    if not before:
+        return FALL_KINDS[3]
+    return FALL_KINDS[1] if abs(before[-1]["speed_mps"]) >= REST_SPEED_MPS else FALL_KINDS[2]
 
 
 def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, period_s: float) -> dict:
@@ -299,6 +316,7 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
         "duration_s": task.duration_s,
         "fell": bool(fallen.any()),
         "fell_at_s": float(t[np.argmax(fallen)]) if fallen.any() else None,
+        "fall_kind": _fall_kind(truth, int(np.argmax(fallen)), cuts) if fallen.any() else None,
         "driven_on_ground_s": float(np.count_nonzero(fallen & driven) * period_s),
         "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if not c["fallen"]), default=0.0),
         "cuts": cuts,
@@ -381,6 +399,8 @@ _METRICS = {
     "duration_s": _num("ride length asked for [s]"),
     "fell": {"type": "boolean", "description": "the footplate touched the ground (simulator truth)"},
     "fell_at_s": _num("simulated time of the ground contact [s]", nullable=True),
+    "fall_kind": {"enum": [*FALL_KINDS, None], "description": "how it fell: the bridges driving at the contact, "
+                  "or motors off since a cut at speed or at rest (|v| < 0.1 m/s), or never driven"},
     "driven_on_ground_s": _num("time the bridges drove with a nonzero duty, no brake, after ground contact [s]"),
     "max_cut_speed_mps": _num("largest |true speed| at a motor cut (bridges from driving to brake or off) on "
                               "a vehicle that had not fallen [m/s]; 0 if none"),
@@ -446,10 +466,12 @@ def _max(values) -> float | None:
 
 
 def _fault_totals(rows: list[dict]) -> dict:
-    """Falls, rides driven on the ground, cuts at speed, time to rest and pitch at rest of ``rows``."""
+    """Falls (by :data:`FALL_KINDS`), rides driven on the ground, cuts at speed, time to
+    rest and pitch at rest of ``rows`` (rides that ran)."""
     return {
         "rides": len(rows),
         "falls": sum(r["fell"] for r in rows),
+        "falls_by_kind": {kind: n for kind in FALL_KINDS if (n := sum(r["fall_kind"] == kind for r in rows))},
         "driven_on_ground": sum(r["driven_on_ground_s"] > 0 for r in rows),
         "cuts_at_speed": sum(r["max_cut_speed_mps"] > CUT_SPEED_MPS for r in rows),
         "max_cut_speed_mps": _max(r["max_cut_speed_mps"] for r in rows) or 0.0,
@@ -478,8 +500,9 @@ def spread(rows: list[dict]) -> dict[str, float]:
 
 
 def totals(rows: list[dict]) -> dict:
-    """The sweep's totals (:data:`RESULT_SCHEMA`): counts over the rides that ran, per
-    fault and per controller, and the rider-to-rider :func:`spread`."""
+    """The sweep's totals (:data:`RESULT_SCHEMA`): the counts of :func:`_fault_totals` over
+    the rides that ran, then per fault and per controller, and the rider-to-rider
+    :func:`spread`; ``rides`` counts the error rows too."""
     done = [r for r in rows if r["error"] is None]
     by_fault, by_controller = defaultdict(list), defaultdict(list)
     for r in done:
@@ -487,11 +510,9 @@ def totals(rows: list[dict]) -> dict:
         by_controller[r["controller"]].append(r)
     walls = [r["wall_s"] for r in done]
     return {
+        **_fault_totals(done),
         "rides": len(rows),
         "errors": len(rows) - len(done),
-        "falls": sum(r["fell"] for r in done),
-        "driven_on_ground": sum(r["driven_on_ground_s"] > 0 for r in done),
-        "cuts_at_speed": sum(r["max_cut_speed_mps"] > CUT_SPEED_MPS for r in done),
         "cut_speed_threshold_mps": CUT_SPEED_MPS,
         "by_fault": {fault: _fault_totals(group) for fault, group in by_fault.items()},
         "by_controller": {name: _fault_totals(group) for name, group in by_controller.items()},
@@ -525,6 +546,11 @@ def _cell(x, digits: int = 3) -> str:
     return str(x)
 
 
+def kinds_text(by_kind: dict) -> str:
+    """``falls_by_kind`` as "driven 2, motors off at rest 1" ("-" for none)."""
+    return ", ".join(f"{kind} {n}" for kind, n in by_kind.items()) or "-"
+
+
 def _table(header: list[str], rows: list[list]) -> list[str]:
     return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
             + ["| " + " | ".join(_cell(v) for v in row) + " |" for row in rows])
@@ -536,27 +562,26 @@ def markdown(result: dict) -> str:
     lines = ["# htv sweep", "",
              f"{t['rides']} rides ({t['errors']} errors): {t['falls']} falls, {t['driven_on_ground']} driven on the "
              f"ground, {t['cuts_at_speed']} motor cuts above {t['cut_speed_threshold_mps']:g} m/s on a vehicle "
-             f"that had not fallen; {t['simulated_s']:.0f} s simulated in {t['wall_s']:.1f} s.", "",
-             "## Per fault", ""]
+             f"that had not fallen (falls: {kinds_text(t['falls_by_kind'])}); {t['simulated_s']:.0f} s "
+             f"simulated in {t['wall_s']:.1f} s."]
     counts = ["rides", "falls", "driven_on_ground", "cuts_at_speed", "max_cut_speed_mps", "never_at_rest",
               "max_time_to_rest_s", "max_abs_pitch_at_rest_deg"]
-    lines += _table(["fault", "rides", "falls", "driven on ground", "cuts at speed", "max cut speed [m/s]",
-                     "never at rest", "max time to rest [s]", "max abs pitch at rest [deg]"],
-                    [[fault] + [c[k] for k in counts] for fault, c in t["by_fault"].items()])
-    lines += ["", "## Per controller", ""]
-    lines += _table(["controller", "rides", "falls", "driven on ground", "cuts at speed", "max cut speed [m/s]",
-                     "never at rest", "max time to rest [s]", "max abs pitch at rest [deg]"],
-                    [[name] + [c[k] for k in counts] for name, c in t["by_controller"].items()])
+    header = ["rides", "falls", "driven on ground", "cuts at speed", "max cut speed [m/s]", "never at rest",
+              "max time to rest [s]", "max abs pitch at rest [deg]", "falls by kind"]
+    for title, groups in (("fault", t["by_fault"]), ("controller", t["by_controller"])):
+        lines += ["", f"## Per {title}", ""]
+        lines += _table([title, *header], [[name] + [c[k] for k in counts] + [kinds_text(c["falls_by_kind"])]
+                                           for name, c in groups.items()])
     lines += ["", "## Rider-to-rider spread of the true-pitch IAE (no fault)", ""]
     lines += _table(["controller/scenario/height", "(max - min)/mean"], [[k, v] for k, v in t["spread"].items()])
     lines += ["", "## Rides", ""]
     lines += _table(["rider [kg]", "height [m]", "scenario", "fault", "seed", "controller", "fell at [s]",
-                     "driven on ground [s]", "max cut speed [m/s]", "final mode", "time to rest [s]",
+                     "fall kind", "driven on ground [s]", "max cut speed [m/s]", "final mode", "time to rest [s]",
                      "pitch at rest [deg]", "max abs pitch [deg]", "pitch IAE [rad*s]", "error"],
                     [[r["rider_kg"], r["height_m"], r["scenario"], r["fault"], r["seed"], r["controller"]]
-                     + ([r["fell_at_s"], r["driven_on_ground_s"], r["max_cut_speed_mps"], r["final_mode"],
-                         r["time_to_rest_s"], r["pitch_at_rest_deg"], r["max_abs_true_pitch_deg"],
-                         r["true_pitch_iae"], None] if r["error"] is None else [None] * 8 + [r["error"]])
+                     + ([r["fell_at_s"], r["fall_kind"], r["driven_on_ground_s"], r["max_cut_speed_mps"],
+                         r["final_mode"], r["time_to_rest_s"], r["pitch_at_rest_deg"], r["max_abs_true_pitch_deg"],
+                         r["true_pitch_iae"], None] if r["error"] is None else [None] * 9 + [r["error"]])
                      for r in result["rides"]])
     return "\n".join(lines) + "\n"
 

@@ -54,13 +54,18 @@ def _given(args: argparse.Namespace, name: str) -> list[str]:
     return getattr(args, name) or _DEFAULTS[name]
 
 
+def _names(args: argparse.Namespace, name: str) -> list[str]:
+    """The comma-separated names of a repeatable flag."""
+    return [item.strip() for text in _given(args, name) for item in text.split(",") if item.strip()]
+
+
 def tasks(args: argparse.Namespace) -> list:
     """The sweep's rides from the options (ConfigError for a bad one)."""
     heights = sweep.parse_values(_given(args, "heights"), float, "height")
-    names = lambda flag: [n.strip() for text in _given(args, flag) for n in text.split(",") if n.strip()]  # noqa: E731
-    return sweep.plan(sweep.riders(_given(args, "riders"), heights), names("scenarios"),
-                      sweep.fault_entries(_given(args, "faults")), sweep.parse_values(_given(args, "seeds"), int, "seed"),
-                      names("controllers"), args.duration, args.set)
+    return sweep.plan(sweep.riders(_given(args, "riders"), heights), _names(args, "scenarios"),
+                      sweep.fault_entries(_given(args, "faults")),
+                      sweep.parse_values(_given(args, "seeds"), int, "seed"), _names(args, "controllers"),
+                      args.duration, args.set)
 
 
 def _number(x, unit: str = "") -> str:
@@ -71,7 +76,7 @@ def print_totals(t: dict) -> None:
     """The human form of the totals."""
     print(f"{t['rides']} rides ({t['errors']} errors) in {t['wall_s']:.1f} s: {t['falls']} falls, "
           f"{t['driven_on_ground']} driven on the ground, {t['cuts_at_speed']} cuts above "
-          f"{t['cut_speed_threshold_mps']:g} m/s on an upright vehicle")
+          f"{t['cut_speed_threshold_mps']:g} m/s on an upright vehicle; falls: {sweep.kinds_text(t['falls_by_kind'])}")
     print(f"{'fault':32} {'rides':>5} {'falls':>5} {'ground':>6} {'cuts':>5} {'max cut':>8} {'to rest':>8} "
           f"{'|pitch| at rest':>15}")
     for fault, c in t["by_fault"].items():
@@ -86,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
     rides = tasks(args)
     if args.report:
         sweep.check_report(args.report, args.force)
-    result = sweep.sweep(rides, args.jobs, args.scheduler, show=None if not args.json else False)
+    result = sweep.sweep(rides, args.jobs, args.scheduler)   # a bar on stderr when it is a terminal
     if args.report:
         result["totals"]["report"] = sweep.write_report(result, args.report, args.force)
     if args.json:

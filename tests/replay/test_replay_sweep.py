@@ -69,12 +69,13 @@ def test_an_800_newton_push_topples_it_after_the_push(result):
     for ride in _rides(result, PUSH):
         assert ride["fell"] and 3.0 < ride["fell_at_s"] < 4.0
         assert ride["max_abs_true_pitch_deg"] == pytest.approx(CONTACT_DEG)   # it lies on its footplate
-        assert ride["final_mode"] == "FALLEN"
+        assert ride["final_mode"] == "FALLEN" and ride["fall_kind"] == "driven"   # the motors were on
         assert ride["fault_start_s"] == 3.0
         assert ride["max_cut_speed_mps"] == 0.0        # the only cut came after the fall
         assert all(c["fallen"] for c in ride["cuts"])
     totals = result["totals"]
     assert totals["falls"] == 2 and totals["by_fault"][PUSH]["falls"] == 2
+    assert totals["falls_by_kind"] == {"driven": 2}
     assert totals["by_fault"]["none"]["falls"] == 0
 
 
@@ -103,6 +104,20 @@ def test_a_cut_is_timed_at_the_sample_after_which_the_bridges_stopped_driving():
     trace = sweep.RideTrace(drive=None, truths=driving, last_bridge=int(BridgeMode.DRIVE))
     cuts = sweep._cuts(np.array(driving, dtype=float), trace, int(BridgeMode.BRAKE), {})
     assert [(c["t_s"], c["speed_mps"], c["cause"]) for c in cuts] == [(pytest.approx(0.02), 1.2, "ride end")]
+
+
+def test_a_fall_is_told_by_the_bridges_at_the_contact_and_the_last_cut_before_it():
+    def kind(bridges, speeds):
+        truths = [_truth(k, speed=v, bridge=b, fallen=k == len(bridges) - 1)
+                  for k, (b, v) in enumerate(zip(bridges, speeds))]
+        array = np.array(truths, dtype=float)
+        trace = sweep.RideTrace(drive=None, truths=truths)
+        return sweep._fall_kind(array, len(truths) - 1, sweep._cuts(array, trace, int(BridgeMode.BRAKE), {}))
+    drive, brake, coast = BridgeMode.DRIVE, BridgeMode.BRAKE, BridgeMode.COAST
+    assert kind([drive, drive, drive], [1.0, 1.0, 0.0]) == "driven"
+    assert kind([drive, brake, brake], [1.3, 1.3, 0.0]) == "motors off at speed"
+    assert kind([drive, coast, coast], [0.05, 0.05, 0.0]) == "motors off at rest"
+    assert kind([brake, brake, brake], [0.0, 0.0, 0.0]) == "never driven"
 
 
 def test_rest_is_the_first_moment_from_the_fault_on_that_stays_slow_for_half_a_second():
