@@ -34,12 +34,12 @@ from htv_ctrl.errors import ConfigError
 from htv_ctrl.model import Rider, load_rider, rider_of
 from htv_ctrl.supervisor import Fault, Mode
 from htv_hw.hal import open_hal
-from htv_hw.sim.drive import BridgeMode
+from htv_hw.sim.drive import BridgeMode, Drive
 from htv_hw.sim.faults import parse_faults
 from htv_hw.sim.scenario import scenario_preset
 from htv_hw.sim.vehicle import SampleTruth
 from replay import batch
-from replay.pipeline import ride_pipeline
+from replay.pipeline import PipelineOutput, PipelineState, ride_pipeline
 from replay.ride import RideLoop
 
 #: named controller configurations: the ``--set`` assignments that make each from the default
@@ -182,13 +182,13 @@ class RideTrace:
     recorder, every cycle and event.  ``drive`` is the vehicle's
     :class:`~htv_hw.sim.drive.Drive`, read after each cycle's command is written."""
 
-    drive: object
-    truths: list = field(default_factory=list)
-    cycles: list = field(default_factory=list)      # (t_ns, θ̂, Cθ, Cδ, mode)
-    events: list = field(default_factory=list)      # (t_ns, level, name, message)
-    first_state: object = None
-    last_state: object = None
-    last_out: object = None
+    drive: Drive | None
+    truths: list[SampleTruth] = field(default_factory=list)
+    cycles: list[tuple] = field(default_factory=list)      # (t_ns, θ̂, Cθ, Cδ, mode)
+    events: list[tuple] = field(default_factory=list)      # (t_ns, level, name, message)
+    first_state: PipelineState | None = None
+    last_state: PipelineState | None = None
+    last_out: PipelineOutput | None = None
     last_bridge: int = int(BridgeMode.COAST)
     # the recorder's counters, which the ride loop reads: nothing is written, nothing lost
     drops: int = 0
@@ -246,20 +246,28 @@ def _at_rest(t: np.ndarray, speed: np.ndarray, pitch: np.ndarray, since_s: float
     return float(t[k]), float(pitch[k])
 
 
-def _cuts(truth: np.ndarray, trace: RideTrace, end_bridge: int, mode_at: dict) -> list[dict]:
-    """Every motor cut: the bridges stop driving (brake or coast) after driving.  A cut
-    at sample k is decided after sample k (the bridges change over the next period), at
-    that sample's true speed; ``cause`` the supervisor's mode at that cycle, ``loop``
-    (no cycle: the ride loop's own stop on a lost stream) or ``ride end`` (the loop's
-    safe stop when the ride ends while driving)."""
-    # what the bridges did over each period: up to each sample, then after the last one
-    powered = np.append(truth[:, _COLUMN["bridge"]].astype(int), end_bridge) == _DRIVE
-    cut_at = np.flatnonzero(powered[:-1] & ~powered[1:])   # driving up to sample k, not after it
+def _driving(truth: np.ndarray, end_bridge: int) -> tuple[np.ndarray, np.ndarray]:
+    """(driving, with duty): whether the bridges drove, and drove with a nonzero duty,
+    over the period up to each sample and, last, after the last sample (``end_bridge``,
+    the bridges after the loop's safe stop): N + 1 values for N samples."""
+    driving = np.append(truth[:, _COLUMN["bridge"]], end_bridge) == _DRIVE
+    duty = np.append((truth[:, _COLUMN["duty_left"]] != 0.0) | (truth[:, _COLUMN["duty_right"]] != 0.0), False)
+    return driving, driving & duty
+
+
+def _cuts(truth: np.ndarray, driving: np.ndarray, last_bridge: int, mode_at: dict) -> list[dict]:
+    """Every motor cut: the bridges stop driving (brake or coast) after driving
+    (``driving`` from :func:`_driving`).  A cut at sample k is decided after sample k
+    (the bridges change over the next period), at that sample's true speed; ``cause``
+    the supervisor's mode at that cycle, ``loop`` (no cycle: the ride loop's own stop on
+    a lost stream) or ``ride end`` (the loop's safe stop when the ride ends while the
+    last cycle's command, ``last_bridge``, drove)."""
+    cut_at = np.flatnonzero(driving[:-1] & ~driving[1:])   # driving up to sample k, not after it
     cuts = []
     last = len(truth) - 1
     for k in cut_at:
         t_ns = int(truth[k, _COLUMN["t_ns"]])
-        if k == last and trace.last_bridge == _DRIVE:
+        if k == last and last_bridge == _DRIVE:
             cause = "ride end"
         elif t_ns in mode_at:
             cause = Mode(mode_at[t_ns]).name
@@ -296,11 +304,9 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
     t, pitch, speed, fallen = col["t"], col["pitch"], col["speed"], col["fallen"] > 0.5
     cycles = np.array([c[:4] for c in trace.cycles], dtype=float).reshape(-1, 4)
     mode_at = {c[0]: c[4] for c in trace.cycles}
-    cuts = _cuts(truth, trace, end_bridge, mode_at)
-    # on the ground and driven: the bridges drove with a nonzero duty over the period after a fallen sample
-    after = np.append(truth[1:, [_COLUMN["bridge"], _COLUMN["duty_left"], _COLUMN["duty_right"]]],
-                      [[end_bridge, 0.0, 0.0]], axis=0)
-    driven = (after[:, 0] == _DRIVE) & ((after[:, 1] != 0.0) | (after[:, 2] != 0.0))
+    driving, with_duty = _driving(truth, end_bridge)
+    cuts = _cuts(truth, driving, trace.last_bridge, mode_at)
+    driven = with_duty[1:]   # on the ground and driven: a nonzero duty over the period after a fallen sample
     fault_start = (None if task.fault == NO_FAULT
                    else min(spec.t_start for spec in parse_faults(task.fault)))
     rest_t, rest_pitch = (None, None) if fault_start is None else _at_rest(t, speed, pitch, fault_start, period_s)

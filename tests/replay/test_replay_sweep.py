@@ -95,14 +95,14 @@ def test_a_cut_is_timed_at_the_sample_after_which_the_bridges_stopped_driving():
     # bridges: drive over the periods ending at samples 0-2, brake from sample 3 on (decided after sample 2)
     truths = [_truth(k, speed=1.0 - 0.1 * k, bridge=BridgeMode.DRIVE if k < 3 else BridgeMode.BRAKE)
               for k in range(6)]
-    trace = sweep.RideTrace(drive=None, truths=truths, last_bridge=int(BridgeMode.BRAKE))
-    cuts = sweep._cuts(np.array(truths, dtype=float), trace, int(BridgeMode.BRAKE), {15_000_000: 6})
+    array = np.array(truths, dtype=float)
+    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, {15_000_000: 6})
     assert cuts == [{"t_s": pytest.approx(0.015), "speed_mps": pytest.approx(0.8), "fallen": False,
                      "cause": "FALLEN"}]
     # still driving at the end: the loop's safe stop is the cut, at the last sample
     driving = [_truth(k, speed=1.2) for k in range(4)]
-    trace = sweep.RideTrace(drive=None, truths=driving, last_bridge=int(BridgeMode.DRIVE))
-    cuts = sweep._cuts(np.array(driving, dtype=float), trace, int(BridgeMode.BRAKE), {})
+    array = np.array(driving, dtype=float)
+    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.DRIVE, {})
     assert [(c["t_s"], c["speed_mps"], c["cause"]) for c in cuts] == [(pytest.approx(0.02), 1.2, "ride end")]
 
 
@@ -111,13 +111,33 @@ def test_a_fall_is_told_by_the_bridges_at_the_contact_and_the_last_cut_before_it
         truths = [_truth(k, speed=v, bridge=b, fallen=k == len(bridges) - 1)
                   for k, (b, v) in enumerate(zip(bridges, speeds))]
         array = np.array(truths, dtype=float)
-        trace = sweep.RideTrace(drive=None, truths=truths)
-        return sweep._fall_kind(array, len(truths) - 1, sweep._cuts(array, trace, int(BridgeMode.BRAKE), {}))
+        cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, {})
+        return sweep._fall_kind(array, len(truths) - 1, cuts)
     drive, brake, coast = BridgeMode.DRIVE, BridgeMode.BRAKE, BridgeMode.COAST
     assert kind([drive, drive, drive], [1.0, 1.0, 0.0]) == "driven"
     assert kind([drive, brake, brake], [1.3, 1.3, 0.0]) == "motors off at speed"
     assert kind([drive, coast, coast], [0.05, 0.05, 0.0]) == "motors off at rest"
     assert kind([brake, brake, brake], [0.0, 0.0, 0.0]) == "never driven"
+
+
+def test_the_measures_of_a_made_up_ride_that_falls_and_is_driven_on_the_ground():
+    # riding at 1 m/s, pitching forward 0.1 rad per sample; on the ground from sample 4, driven until sample 7
+    drive, brake = BridgeMode.DRIVE, BridgeMode.BRAKE
+    truths = [_truth(k, speed=0.0 if k >= 4 else 1.0, pitch=min(0.1 * k, 0.35), fallen=k >= 4,
+                     bridge=drive if k <= 7 else brake) for k in range(10)]
+    trace = sweep.RideTrace(drive=None, truths=truths, cycles=[(t.t_ns, t.pitch + 0.01, 2.0, 1.0, 6) for t in truths])
+    task = sweep.SweepTask(rider_of(80, 1.8), "stand", "chassis:push=900@0.01", 0, "default", 0.05)
+    row = sweep.measure(task, trace, {"final_mode": "FALLEN", "faults": [], "cycles": 10, "overruns": 0},
+                        int(BridgeMode.BRAKE), 0.005)
+    assert row["fell"] and row["fell_at_s"] == pytest.approx(0.025) and row["fall_kind"] == "driven"
+    assert row["driven_on_ground_s"] == pytest.approx(3 * 0.005)   # after samples 4, 5, 6 the duty drove
+    assert row["cuts"] == [{"t_s": pytest.approx(0.04), "speed_mps": 0.0, "fallen": True, "cause": "FALLEN"}]
+    assert row["max_cut_speed_mps"] == 0.0
+    assert row["max_abs_true_pitch_deg"] == pytest.approx(math.degrees(0.35))
+    assert row["true_pitch_iae"] == pytest.approx(0.005 * sum(min(0.1 * k, 0.35) for k in range(10)))
+    assert row["est_rms_error_deg"] == pytest.approx(math.degrees(0.01))
+    assert row["effort"] == pytest.approx(10 * 0.005 * (2.0 ** 2 + 1.0 ** 2))
+    assert row["time_to_rest_s"] is None            # 0.5 s at rest never fits in a 0.05 s ride
 
 
 def test_rest_is_the_first_moment_from_the_fault_on_that_stays_slow_for_half_a_second():
