@@ -196,6 +196,13 @@ def test_named_controllers():
         sweep.controller_config("paperish")
 
 
+def test_the_fixed_controller_rides_on_its_start_gains():
+    ride = sweep.run_ride(sweep.SweepTask(rider_of(120, 1.75), "lean-and-turn", "none", 0, "fixed", 4.0))
+    assert ride["error"] is None and ride["cycles"] == 800
+    assert ride["gains_end"] == ride["gains_start"] == sweep.run_ride(
+        sweep.SweepTask(rider_of(120, 1.75), "lean-and-turn", "none", 0, "default", 0.1))["gains_start"]
+
+
 def test_processes_give_the_rows_one_process_gives():
     tasks = sweep.plan([rider_of(70, 1.75)], ["stand"], ["tilt:glitch=35@1-1.2"], [0, 1], ["default"], 2.5)
     serial, pool = sweep.sweep(tasks), sweep.sweep(tasks, jobs=2)
