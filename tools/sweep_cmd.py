@@ -12,7 +12,8 @@ entry may join several faults with commas); every flag repeats.  ``--jobs N`` ri
 N processes, ``--scheduler tcp://HOST:PORT`` on a Dask cluster.  Prints the totals per
 fault (``--json``: ``{"rides": [...], "totals": {...}}``); ``--report DIR`` writes
 sweep.md, sweep.json and figures.  Exit status 0 when the sweep ran, whatever it found
-(a ride that raised is a row with its error); 2 for bad arguments.
+(a ride that raised is a row with its error); 2 for bad arguments (replay.sweep_report
+writes the report).
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from replay import sweep
+from replay import sweep, sweep_report
 
 _DEFAULTS = {"riders": ["85"], "heights": ["1.75"], "scenarios": ["lean-and-turn"], "faults": [sweep.NO_FAULT],
              "seeds": ["0"], "controllers": ["default"]}
@@ -76,7 +77,8 @@ def print_totals(t: dict) -> None:
     """The human form of the totals."""
     print(f"{t['rides']} rides ({t['errors']} errors) in {t['wall_s']:.1f} s: {t['falls']} falls, "
           f"{t['driven_on_ground']} driven on the ground, {t['cuts_at_speed']} cuts above "
-          f"{t['cut_speed_threshold_mps']:g} m/s on an upright vehicle; falls: {sweep.kinds_text(t['falls_by_kind'])}")
+          f"{t['cut_speed_threshold_mps']:g} m/s on an upright vehicle; "
+          f"falls: {sweep_report.kinds_text(t['falls_by_kind'])}")
     print(f"{'fault':32} {'rides':>5} {'falls':>5} {'ground':>6} {'cuts':>5} {'max cut':>8} {'to rest':>8} "
           f"{'|pitch| at rest':>15}")
     for fault, c in t["by_fault"].items():
@@ -90,10 +92,10 @@ def print_totals(t: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     rides = tasks(args)
     if args.report:
-        sweep.check_report(args.report, args.force)
+        sweep_report.check_report(args.report, args.force)
     result = sweep.sweep(rides, args.jobs, args.scheduler)   # a bar on stderr when it is a terminal
     if args.report:
-        result["totals"]["report"] = sweep.write_report(result, args.report, args.force)
+        result["totals"]["report"] = sweep_report.write_report(result, args.report, args.force)
     if args.json:
         print(json.dumps(result))
     else:
