@@ -5,6 +5,7 @@ import math
 import jsonschema
 import numpy as np
 import pytest
+from dask.distributed import LocalCluster
 
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
@@ -203,10 +204,14 @@ def test_the_fixed_controller_rides_on_its_start_gains():
         sweep.SweepTask(rider_of(120, 1.75), "lean-and-turn", "none", 0, "default", 0.1))["gains_start"]
 
 
-def test_processes_give_the_rows_one_process_gives():
+def test_processes_and_a_dask_cluster_give_the_rows_one_process_gives():
     tasks = sweep.plan([rider_of(70, 1.75)], ["stand"], ["tilt:glitch=35@1-1.2"], [0, 1], ["default"], 2.5)
     serial, pool = sweep.sweep(tasks), sweep.sweep(tasks, jobs=2)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        on_dask = sweep.sweep(tasks, scheduler=cluster.scheduler_address)
 
     def simulated(rows):   # without the host's timing: wall time and deadline overruns
         return [{k: v for k, v in r.items() if k not in ("wall_s", "overruns")} for r in rows]
-    assert simulated(serial["rides"]) == simulated(pool["rides"])
+    assert simulated(serial["rides"]) == simulated(pool["rides"]) == simulated(on_dask["rides"])
+    assert [r["seed"] for r in on_dask["rides"]] == [0, 1]
