@@ -61,7 +61,7 @@ EVENT_LEVEL = 3
 #: ... except the loop's deadline overruns: host timing, which an unpaced ride does not keep
 #: (counted in ``overruns``)
 OVERRUN_EVENT = "deadline overrun"
-#: at most this many events listed per ride (all are counted)
+#: at most this many events (and motor cuts) listed per ride (all are counted)
 EVENTS_LISTED = 20
 #: the progress bar's description and unit
 SWEEP_BAR = ("sweep", "ride")
@@ -218,7 +218,7 @@ class RideTrace:
 def _gains(state) -> dict:
     """K̂P, K̂D, K of both regulators in ``state`` (a PipelineState)."""
     ctl = state.controller
-    return {channel: {"kp_hat": r.kp_hat, "kd_hat": r.kd_hat, "k_robust": r.k_robust}
+    return {channel: {"kp_hat": _number(r.kp_hat), "kd_hat": _number(r.kd_hat), "k_robust": _number(r.k_robust)}
             for channel, r in (("pitch", ctl.pitch), ("yaw", ctl.yaw))}
 
 
@@ -323,7 +323,8 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
         "fall_kind": _fall_kind(truth, int(np.argmax(fallen)), cuts) if fallen.any() else None,
         "driven_on_ground_s": float(np.count_nonzero(fallen & driven) * period_s),
         "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if not c["fallen"]), default=0.0),
-        "cuts": cuts,
+        "cuts": cuts[:EVENTS_LISTED],
+        "cut_count": len(cuts),
         "final_mode": summary["final_mode"],
         "faults": list(dict.fromkeys(name for _, _, name, _ in warnings)),
         "latched_faults": [f.name for f in Fault if latched & f],
@@ -382,8 +383,9 @@ def _num(description: str, nullable: bool = False) -> dict:
 
 def _gain_set(description: str) -> dict:
     channel = {"type": "object", "required": ["kp_hat", "kd_hat", "k_robust"],
-               "properties": {"kp_hat": _num("K̂P [N·m/rad]"), "kd_hat": _num("K̂D [N·m·s/rad]"),
-                              "k_robust": _num("robust gain K [N·m]")}}
+               "properties": {"kp_hat": _num("K̂P [N·m/rad]; null if not finite", True),
+                              "kd_hat": _num("K̂D [N·m·s/rad]; null if not finite", True),
+                              "k_robust": _num("robust gain K [N·m]; null if not finite", True)}}
     return {"type": ["object", "null"], "description": description, "required": ["pitch", "yaw"],
             "properties": {"pitch": channel, "yaw": channel}}
 
@@ -408,8 +410,9 @@ _METRICS = {
     "driven_on_ground_s": _num("time the bridges drove with a nonzero duty, no brake, after ground contact [s]"),
     "max_cut_speed_mps": _num("largest |true speed| at a motor cut (bridges from driving to brake or off) on "
                               "a vehicle that had not fallen [m/s]; 0 if none"),
-    "cuts": {"type": "array", "description": "every motor cut: t_s [s], speed_mps [m/s], fallen, cause (the "
+    "cuts": {"type": "array", "description": "the first motor cuts: t_s [s], speed_mps [m/s], fallen, cause (the "
                                              "supervisor's mode, loop, or ride end)"},
+    "cut_count": {"type": "integer", "description": "motor cuts in the ride [1]"},
     "final_mode": {"type": "string", "description": "the supervisor's mode at the end"},
     "faults": {"type": "array", "items": {"type": "string"},
                "description": "names of the events of level >= warning, in order of first occurrence "
