@@ -9,8 +9,12 @@ import time
 import jsonschema
 import pytest
 
+from htv_ctrl.config import ControllerConfig
+from htv_hw.hal import open_hal
 from replay import logformat
 from replay.logreader import RideLog
+from replay.pipeline import ride_pipeline
+from replay.ride import RideLoop
 
 from cli_runner import htv
 
@@ -57,6 +61,13 @@ def test_a_simulated_ride_log_carries_the_truth_and_still_replays_exactly(tmp_pa
     check = htv("replay", str(path), "--check", "--json")
     assert check.returncode == 0, check.stdout + check.stderr
     assert json.loads(check.stdout)["mismatches"] == 0
+    # the same ride again in this process: the logged truth is the simulator's, bit for bit
+    again = []
+    with open_hal("sim", rate_hz=200.0, paced=False, rider="85", scenario="lean-and-turn", seed=0,
+                  faults=["frames:drop=0.02@0", "chassis:push=800@6"]) as hal:
+        hal.vehicle.on_sample = again.append
+        RideLoop(hal, ride_pipeline(ControllerConfig())).run(10.0)
+    assert [m for _, m in truth] == [s._asdict() for s in again]
 
 
 def test_inspect_summarises_the_log(ride_log):
