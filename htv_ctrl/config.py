@@ -116,6 +116,24 @@ class FilterConfig:
     r_tilt: float = _f(1e-2, "Kalman tilt measurement variance (noise + acceleration)", "rad²", gt=0.0)
     accel_compensation: bool = _f(True, "add the axle acceleration of (34)/(35), R·Cθ/(2J)/g, to the tilt "
                                         "sensor's sine (an accelerometer reads acceleration as tilt)", "")
+    accel_compensation_max: float = _f(2.0, "largest |axle acceleration| the compensation adds (0 = unbounded): "
+                                            "(34)/(35) assume the nominal rider's inertia, so for a heavy rider "
+                                            "they command accelerations the vehicle never reaches, and compensating "
+                                            "those closes a positive loop through the tilt reading (130 kg: θ̂ 28° "
+                                            "off in 2 s); 2 m/s² ≈ g·tan 12° is more than an upright vehicle "
+                                            "sustains", "m/s²", min=0.0, legacy=0.0)
+    gyro_accel_max: float = _f(20.0, "a gyro sample that differs from the last one used by more than this "
+                                     "times the period is an outlier (a spike): the last one is used instead, for "
+                                     "at most bridge_max_periods (0 = off); healthy rides of 45-130 kg riders "
+                                     "change the rate by at most 2.4 rad/s² between samples", "rad/s²",
+                               min=0.0, legacy=0.0)
+    tilt_gate: float = _f(16.0, "Kalman: a tilt sample whose NIS (ν²/S) is above this is an outlier and does "
+                                "not update the estimate (4σ; 0 = off); the NIS is still reported for the "
+                                "supervisor's cross-check", "", min=0.0, legacy=0.0)
+    bridge_max_periods: int = _f(10, "periods bridged on the estimator's prediction (the last gyro rate, no "
+                                     "tilt update): a sample gap, both pitch sensors flagged at once, or a held "
+                                     "gyro outlier; longer, and the estimate is lost (0 = no bridging)", "periods",
+                                 min=0, max=1000, legacy=0)
 
 
 @dataclass(frozen=True)
@@ -197,19 +215,49 @@ class SupervisorConfig:
                           gt=0.0, max=0.5)
     arm_rate: float = _f(math.radians(5.0), "|ω̂| below which it counts as still (5°/s)", "rad/s", gt=0.0)
     arm_s: float = _f(0.5, "upright and still this long before the motors engage", "s", min=0.0, max=10.0)
-    fall_pitch: float = _f(math.radians(30.0), "|θ̂| beyond which the vehicle has fallen: motors off (30°)", "rad",
+    fall_pitch: float = _f(math.radians(15.0), "|θ̂| beyond which the vehicle is falling: motors off unless the "
+                                               "pitch rate heads back upright (15°: inside the simulated footplate's "
+                                               "ground contact at 20°, beyond any ridden pitch)", "rad",
                            gt=0.0, max=1.5)
-    stream_lost_periods: int = _f(4, "sample periods without a sample that count as a lost stream", "periods",
-                                  min=1, max=1000)
+    fall_pitch_certain: float = _f(math.radians(18.0), "|θ̂| beyond which the vehicle has fallen whatever its pitch "
+                                                       "rate (0 = fall_pitch alone decides, as before)", "rad",
+                                   min=0.0, max=1.5, legacy=0.0)
+    fall_cycles: int = _f(2, "cycles in a row beyond the fall rule before the motors go off (one outlier "
+                             "sample is no fall; 2 = off in the second cycle)", "cycles", min=1, max=10, legacy=1)
+    stream_lost_periods: int = _f(10, "sample periods without a sample (or this late) that count as a lost "
+                                      "stream; shorter gaps are bridged on the estimator's prediction "
+                                      "(filter.bridge_max_periods); 10 = the device's 50 ms command watchdog",
+                                  "periods", min=1, max=1000)
     sensor_fault_s: float = _f(0.05, "a sensor flagged implausible this long without a break has failed", "s",
                                min=0.0, max=5.0)
     gyro_stuck_s: float = _f(0.3, "gyro reading exactly unchanged this long while riding: frozen, failed (0 = off)",
                              "s", min=0.0, max=10.0)
-    nis_threshold: float = _f(0.5, "Kalman NIS above which gyro and tilt sensor disagree", "", gt=0.0)
+    nis_threshold: float = _f(1.0, "Kalman NIS (averaged over nis_filter_s) above which gyro and tilt sensor "
+                                   "disagree", "", gt=0.0)
     nis_rate_max: float = _f(math.radians(20.0), "the NIS test counts only while |ω̂| is below this (20°/s): in fast "
                                                  "pitch motion the tilt accelerometer reads the motion", "rad/s", gt=0.0)
     nis_s: float = _f(0.15, "NIS above the threshold this long without a break: the gyro is distrusted", "s",
                       min=0.0, max=10.0)
+    nis_filter_s: float = _f(0.25, "time constant of the NIS average the test compares (0 = each sample's NIS, "
+                                  "as before): a rider's pitch swings give single high samples, a gyro bias a "
+                                  "lasting rise", "s", min=0.0, max=10.0, legacy=0.0)
+    tilt_stuck_s: float = _f(0.3, "tilt reading exactly unchanged this long while the estimate shows "
+                                  "tilt_stuck_motion of pitch motion: frozen, failed (0 = off)", "s", min=0.0,
+                             max=10.0, legacy=0.0)
+    tilt_stuck_motion: float = _f(math.radians(0.5), "pitch motion (∫|ω̂| dt) while the tilt reading does not "
+                                                     "change, for a frozen tilt sensor (0.5°: the tilt ADC resolves "
+                                                     "0.14° and healthy rides repeat a reading for at most 70 ms "
+                                                     "and 0.17° of motion)", "rad", gt=0.0)
+    disagreement_masks_gyro: bool = _f(True, "on a gyro/tilt disagreement balance on the tilt sensor alone (True: "
+                                             "stops a biased gyro within shutdown_s for 60-85 kg riders) or stop on "
+                                             "both (False: a weak motor or a heavy rider disagree too, and the "
+                                             "tilt-only observer's nominal model holds neither)", "")
+    battery_sensor_check: bool = _f(True, "a battery reading that was valid and is lost for sensor_fault_s raises "
+                                          "a fault: low battery can no longer be seen, so the speed is limited",
+                                    "", legacy=False)
+    device_status_check: bool = _f(True, "answer the microcontroller's status bits (watchdog, brownout, ADC "
+                                         "overrun, arming, its own fallback) and log each change as an event",
+                                   "", legacy=False)
     speed_max: float = _f(3.0, "speed limit in normal riding", "m/s", gt=0.0)
     limited_speed_max: float = _f(1.0, "speed limit on low battery or without steering", "m/s", gt=0.0)
     degraded_speed_max: float = _f(1.0, "speed limit on one pitch sensor, before the shutdown", "m/s", gt=0.0)

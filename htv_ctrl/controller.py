@@ -145,8 +145,9 @@ class TiltObserver:
 class ControllerState(NamedTuple):
     """Everything the cycle carries forward: filter states, both regulators' gains and
     previous samples, the wheel speed commands of (34)/(35) [rad/s], the axle
-    acceleration they command [m/s²] (for the tilt sensor's compensation), and the
-    gyro-lost observer's state."""
+    acceleration they command [m/s²] (for the tilt sensor's compensation), the
+    gyro-lost observer's state, the last gyro rate the estimator used [rad/s] (NaN:
+    none) and the consecutive periods bridged on it (``bridged``)."""
 
     estimator: Any   # FirstOrderState or TiltGyroState, by the filter kind
     delta_rate: DerivativeState
@@ -157,6 +158,8 @@ class ControllerState(NamedTuple):
     accel: float
     cycle: int
     observer: TiltObserverState
+    gyro_used: float = math.nan
+    bridged: int = 0
 
 
 class CycleOutput(NamedTuple):
@@ -165,7 +168,8 @@ class CycleOutput(NamedTuple):
     ``theta`` and ``omega`` are the main filter's, or the tilt observer's when the gyro
     is flagged; ``theta_ref`` [rad] the pitch setpoint regulated to; ``steering`` False
     when Cδ was held at 0.  A cycle without any valid pitch sensor has NaN estimates,
-    zero duties and ``finite`` False."""
+    zero duties and ``finite`` False.  ``gyro_used`` [rad/s] and ``bridged`` go on to
+    :class:`ControllerState`."""
 
     theta: float
     omega: float
@@ -190,6 +194,8 @@ class CycleOutput(NamedTuple):
     theta_ref: float
     steering: bool
     observer: TiltObserverState
+    gyro_used: float = math.nan
+    bridged: int = 0
 
 
 def build_regulator(channel: str, cfg: RegulatorConfig, config: ControllerConfig) -> AdaptiveRegulator:
@@ -220,7 +226,8 @@ class Controller:
         f = config.filter
         self.estimator: FirstOrderEstimator | KalmanEstimator
         if f.kind == "kalman":
-            self.estimator = KalmanEstimator(TiltGyroKalman(config.rate_hz, f.q_theta, f.q_bias, f.r_tilt))
+            self.estimator = KalmanEstimator(TiltGyroKalman(config.rate_hz, f.q_theta, f.q_bias, f.r_tilt,
+                                                            gate=f.tilt_gate))
         else:
             self.estimator = FirstOrderEstimator(f.theta_cutoff_hz, f.omega_cutoff_hz, config.rate_hz)
         self.delta_rate = DerivativeFilter(f.delta_dot_cutoff_hz or None, config.rate_hz)
@@ -237,6 +244,9 @@ class Controller:
         self._dt_over_2jr = self.period_s / (2.0 * d.inertia_right)
         self._omega_max = config.limits.wheel_speed_max
         self._accel_compensation = f.accel_compensation
+        self._accel_max = f.accel_compensation_max or math.inf
+        self._gyro_step_max = f.gyro_accel_max * self.period_s or math.inf
+        self._bridge_max = f.bridge_max_periods
         self._wheel_radius = d.wheel_radius
         self._duty_max = config.limits.duty_max
 
@@ -259,20 +269,38 @@ class Controller:
         return max(-self._duty_max, min(self._duty_max, duty))
 
     def output(self, state: ControllerState, meas: Measurements, theta_ref: float = 0.0,
-               steer: bool = True) -> CycleOutput:
+               steer: bool = True, periods_missed: int = 0) -> CycleOutput:
         """Steps 1–4: from this cycle's measurements to the duties (pure).  The pitch
         regulator acts on θ − ``theta_ref`` [rad]; Cδ is 0 unless ``steer`` and the pot
-        is valid.  With the gyro flagged, θ and ω come from :class:`TiltObserver`."""
+        is valid.  With the gyro flagged, θ and ω come from :class:`TiltObserver`.
+
+        Bridging (beyond the paper; ``filter.bridge_max_periods``): a gyro sample more
+        than ``gyro_accel_max``·T from the last one used is a spike and the last rate is used
+        instead; a cycle with both pitch sensors flagged predicts on the last rate; and
+        ``periods_missed`` sample periods without a sample before this one are predicted
+        through on it, one estimator step each with no tilt update — each for at most
+        ``bridge_max_periods`` in a row, after which a lost estimate is lost."""
         T = self.period_s
         tilt_ok, gyro_ok = meas.tilt_ok, meas.gyro_ok
-        if not (tilt_ok or gyro_ok):
-            return self._estimate_lost(state, theta_ref)
+        omega_gyro, held, bridged = meas.omega_gyro, state.gyro_used, 0
+        can_bridge = held == held and state.bridged < self._bridge_max
+        if gyro_ok and can_bridge and abs(omega_gyro - held) > self._gyro_step_max:
+            omega_gyro, bridged = held, state.bridged + 1          # a spike: hold the last rate
+        elif not (tilt_ok or gyro_ok):
+            if not can_bridge:
+                return self._estimate_lost(state, theta_ref)
+            omega_gyro, gyro_ok, bridged = held, True, state.bridged + 1   # predict on the last rate
+        estimator_state = state.estimator
+        if 0 < periods_missed <= self._bridge_max and held == held:
+            for _ in range(periods_missed):                        # a short gap: predict through it
+                estimator_state, _ = self.estimator.step(estimator_state, _NAN, held, False, True)
         theta_tilt = meas.theta_tilt
         if self._accel_compensation and tilt_ok and math.isfinite(theta_tilt):
-            # the accelerometer reads sin θ − v̇/g: add back the commanded v̇ (a
-            # non-finite reading goes on to make the cycle non-finite)
-            theta_tilt = math.asin(max(-1.0, min(1.0, math.sin(theta_tilt) + state.accel / GRAVITY)))
-        est_state, est = self.estimator.step(state.estimator, theta_tilt, meas.omega_gyro, tilt_ok, gyro_ok)
+            # the accelerometer reads sin θ − v̇/g: add back the commanded v̇, bounded by
+            # what the vehicle can do (a non-finite reading goes on to make the cycle non-finite)
+            accel = max(-self._accel_max, min(self._accel_max, state.accel))
+            theta_tilt = math.asin(max(-1.0, min(1.0, math.sin(theta_tilt) + accel / GRAVITY)))
+        est_state, est = self.estimator.step(estimator_state, theta_tilt, omega_gyro, tilt_ok, gyro_ok)
         obs_theta, obs_omega, obs_dist = self.observer.estimate(state.observer, meas.theta_tilt, tilt_ok)
         theta, omega = (est.theta, est.omega) if gyro_ok else (obs_theta, obs_omega)
         x = theta - theta_ref
@@ -303,7 +331,8 @@ class Controller:
         return CycleOutput(theta, omega, est.bias, est.nis, delta, delta_dot,
                            s_pitch, s_yaw,
                            c_theta, c_delta, c_left, c_right, wl, wr, duty_l, duty_r, accel, finite,
-                           est_state, rate_state, theta_ref, steering, observer)
+                           est_state, rate_state, theta_ref, steering, observer,
+                           omega_gyro if gyro_ok else _NAN, bridged)
 
     def _estimate_lost(self, state: ControllerState, theta_ref: float) -> CycleOutput:
         """A cycle with neither pitch sensor valid: no estimate (NaN), zero duties,
@@ -333,10 +362,10 @@ class Controller:
             yaw = RegulatorState(y.kp_hat, y.kd_hat, y.k_robust, out.delta, out.delta_dot, y.t)
         if engaged:
             return ControllerState(out.estimator, out.delta_rate, pitch, yaw, out.omega_left, out.omega_right,
-                                   out.accel, state.cycle + 1, out.observer)
+                                   out.accel, state.cycle + 1, out.observer, out.gyro_used, out.bridged)
         o = out.observer
         return ControllerState(out.estimator, out.delta_rate, pitch, yaw, 0.0, 0.0, 0.0, state.cycle + 1,
-                               TiltObserverState(o.theta, o.omega, o.disturbance, 0.0))
+                               TiltObserverState(o.theta, o.omega, o.disturbance, 0.0), out.gyro_used, out.bridged)
 
     def step(self, state: ControllerState, meas: Measurements, theta_ref: float = 0.0,
              steer: bool = True) -> tuple[ControllerState, CycleOutput]:

@@ -251,6 +251,9 @@ class TiltGyroKalman:
     tilt_rate_cutoff_hz: float | None = field(default=5.0, metadata=_meta(
         0.0, 1e4, "Hz", "low-pass cut-off of the tilt derivative used in tilt-only mode;"
         " 0 or None = unfiltered"))
+    gate: float = field(default=0.0, metadata=_meta(
+        0.0, math.inf, "", "innovation gate: a tilt sample with NIS above this does not update the"
+        " estimate (an outlier); 0 = every sample updates"))
     period_s: float = field(init=False, repr=False)
     q_tt: float = field(init=False, repr=False)
     q_tb: float = field(init=False, repr=False)
@@ -292,6 +295,8 @@ class TiltGyroKalman:
         the flags say whether each is valid (an invalid value is not read).  Both valid:
         predict, then update.  Tilt invalid: predict only.  Gyro invalid: tilt-only mode
         (class docstring).  Both invalid: raises :class:`~htv_ctrl.errors.DeviceFault`.
+        A tilt sample whose NIS ν²/S exceeds ``gate`` is not used in the update (innovation
+        gating: an outlier), its ν, S and NIS still reported.
         """
         if not gyro_valid:
             if not tilt_valid:
@@ -313,6 +318,11 @@ class TiltGyroKalman:
         r = self.r_tilt
         nu = theta_tilt - theta
         s = p_tt + r
+        if self.gate and nu * nu > self.gate * s:
+            # an outlier by its innovation: predict only, but report the NIS (cross-check)
+            tilt_rate, _ = self.tilt_rate.step(state.tilt_rate, theta)
+            new = TiltGyroState(theta, bias, p_tt, p_tb, p_bb, tilt_rate)
+            return new, TiltGyroEstimate(theta, omega_gyro - bias, bias, nu, s, nu * nu / s)
         k_t = p_tt / s
         k_b = p_tb / s
         one_k = 1.0 - k_t

@@ -51,6 +51,7 @@ from typing import NamedTuple
 
 from htv_ctrl.config import ControllerConfig, SupervisorConfig
 from htv_ctrl.controller import CycleOutput, Measurements
+from htv_ctrl.device_status import Status
 
 
 class Mode(enum.IntEnum):
@@ -65,6 +66,7 @@ class Mode(enum.IntEnum):
     FALLEN = 6
     STREAM_LOST = 7
     FAULT = 8
+    DEVICE_FALLBACK = 9
 
 
 #: modes in which the controller's duties reach the motors
@@ -91,19 +93,22 @@ class Fault(enum.IntFlag):
     BATTERY_LOW = 0x10     # filtered battery voltage below battery_low_v
     BATTERY_EMPTY = 0x20   # filtered battery voltage below battery_shutdown_v
     SHUTDOWN_OVERDUE = 0x40  # not stopped shutdown_s after the fault
+    BATTERY_SENSOR = 0x80  # the battery reading was valid and is lost: low battery cannot be seen
+    BROWNOUT = 0x100       # the microcontroller reported a supply brownout
 
 
 # plain ints and module-level members: IntFlag arithmetic and Enum attribute lookups cost
 # around a microsecond each, and step() runs once per control cycle
 _TILT, _GYRO, _POT, _DISAGREEMENT = int(Fault.TILT), int(Fault.GYRO), int(Fault.POT), int(Fault.DISAGREEMENT)
 _BATTERY_LOW, _BATTERY_EMPTY, _OVERDUE = int(Fault.BATTERY_LOW), int(Fault.BATTERY_EMPTY), int(Fault.SHUTDOWN_OVERDUE)
+_BATTERY_SENSOR, _BROWNOUT = int(Fault.BATTERY_SENSOR), int(Fault.BROWNOUT)
 _PITCH_SENSOR = _TILT | _GYRO | _DISAGREEMENT
-_GYRO_UNUSABLE = _GYRO | _DISAGREEMENT
-_MASKED = _TILT | _GYRO | _POT | _DISAGREEMENT          # sensors the controller must not use
-_NO_ARMING = _TILT | _GYRO | _POT | _DISAGREEMENT | _BATTERY_EMPTY
+_NO_ARMING = _TILT | _GYRO | _POT | _DISAGREEMENT | _BATTERY_EMPTY | _BROWNOUT
+_LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR       # faults that limit the speed (LIMITED)
 _DISARMED, _ARMING, _RUNNING, _LIMITED = Mode.DISARMED, Mode.ARMING, Mode.RUNNING, Mode.LIMITED
 _DEGRADED, _SHUTDOWN, _FALLEN, _STREAM_LOST, _FAULT = (Mode.DEGRADED, Mode.SAFETY_SHUTDOWN, Mode.FALLEN,
                                                       Mode.STREAM_LOST, Mode.FAULT)
+_FALLBACK = Mode.DEVICE_FALLBACK
 _IS_ENGAGED = tuple(m in ENGAGED for m in Mode)      # indexed by mode
 _NO_EVENTS: tuple = ()
 
@@ -151,7 +156,10 @@ class SupervisorState(NamedTuple):
     voltage [V] (NaN until measured); the cycles since the shutdown's fault
     (``shutdown_cycles``) and stopped-and-upright (``stopped_cycles``); the speed limit
     [m/s], the pushback integral [m] and the pitch setpoint θ_ref [rad] and ``steer``
-    to give the controller next cycle."""
+    to give the controller next cycle; consecutive cycles beyond the fall rule, the
+    averaged NIS, the last tilt reading [rad] with its repeats and the pitch motion [rad]
+    the estimate showed meanwhile, consecutive cycles of a lost battery reading, and the
+    device status bits of the last sample."""
 
     mode: Mode = Mode.DISARMED
     mode_cycles: int = 0
@@ -169,6 +177,13 @@ class SupervisorState(NamedTuple):
     integral: float = 0.0
     theta_ref: float = 0.0
     steer: bool = True
+    fall_cycles: int = 0
+    nis_mean: float = 0.0
+    tilt_last: float = math.nan
+    tilt_repeats: int = 0
+    tilt_motion: float = 0.0
+    battery_flagged: int = 0
+    device_status: int = 0
 
 
 class SupervisorDecision(NamedTuple):
@@ -196,7 +211,8 @@ class Supervisor:
 
     __slots__ = ("config", "rate_hz", "period_s", "wheel_radius", "_arm_cycles", "_fault_cycles",
                  "_nis_cycles", "_stuck_cycles", "_hold_cycles", "_shutdown_cycles", "_warning_cycles", "_ref_step",
-                 "_leak", "_battery_alpha", "_decel_step", "_caps", "_integral_bound")
+                 "_leak", "_battery_alpha", "_decel_step", "_caps", "_integral_bound", "_fall_cycles",
+                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked")
 
     def __init__(self, config: SupervisorConfig, rate_hz: float, wheel_radius: float) -> None:
         self.config = config
@@ -215,6 +231,12 @@ class Supervisor:
         self._hold_cycles = cycles(c.stop_hold_s)
         self._warning_cycles = cycles(c.warning_s)
         self._shutdown_cycles = cycles(c.shutdown_s)
+        self._fall_cycles = c.fall_cycles
+        distrusted = _DISAGREEMENT if c.disagreement_masks_gyro else 0
+        self._gyro_unusable = _GYRO | distrusted              # faults for which the controller ignores the gyro
+        self._masked = _TILT | _GYRO | _POT | distrusted      # faults that mask a sensor from the controller
+        self._nis_alpha = 1.0 - math.exp(-T / c.nis_filter_s) if c.nis_filter_s > 0.0 else 1.0
+        self._tilt_stuck_cycles = cycles(c.tilt_stuck_s) if c.tilt_stuck_s > 0.0 else 0
         self._ref_step = c.pushback_rate * T
         self._leak = math.exp(-T / c.pushback_leak_s)
         self._battery_alpha = 1.0 - math.exp(-T / c.battery_filter_s)
@@ -238,9 +260,9 @@ class Supervisor:
         """``meas`` as the controller may use it: a sensor the supervisor has found
         failed or distrusted is flagged (``meas`` itself when nothing is)."""
         faults = state.faults
-        if not faults & _MASKED:
+        if not faults & self._masked:
             return meas
-        gyro_ok = meas.gyro_ok and not faults & _GYRO_UNUSABLE
+        gyro_ok = meas.gyro_ok and not faults & self._gyro_unusable
         tilt_ok = meas.tilt_ok and not faults & _TILT
         pot_ok = meas.pot_ok and not faults & _POT
         if gyro_ok == meas.gyro_ok and tilt_ok == meas.tilt_ok and pot_ok == meas.pot_ok:
@@ -255,6 +277,7 @@ class Supervisor:
         mode = state.mode
         events: list[SupervisorEvent] | None = None
         theta, omega = cycle.theta, cycle.omega
+        engaged_before = _IS_ENGAGED[mode]
         # the controller's output is usable: finite estimates and duties
         estimate_ok = (cycle.finite and math.isfinite(theta) and math.isfinite(omega)
                        and math.isfinite(cycle.duty_left) and math.isfinite(cycle.duty_right))
@@ -267,18 +290,42 @@ class Supervisor:
         pot_flagged = 0 if meas.pot_ok else min(state.pot_flagged + 1, n_fault)
         gyro = meas.omega_gyro
         gyro_repeats = (min(state.gyro_repeats + 1, self._stuck_cycles)
-                        if gyro == state.gyro_last and meas.gyro_ok and _IS_ENGAGED[mode] else 0)
+                        if gyro == state.gyro_last and meas.gyro_ok and engaged_before else 0)
+        # a frozen tilt reading while the estimate shows the vehicle pitching
+        tilt = meas.theta_tilt
+        if self._tilt_stuck_cycles and tilt == state.tilt_last and meas.tilt_ok and engaged_before:
+            tilt_repeats = min(state.tilt_repeats + 1, self._tilt_stuck_cycles)
+            tilt_motion = state.tilt_motion + abs(omega) * self.period_s
+        else:
+            tilt_repeats, tilt_motion = 0, 0.0
+        tilt_stuck = tilt_repeats == self._tilt_stuck_cycles > 0 and tilt_motion > c.tilt_stuck_motion
+        # gyro/tilt disagreement: the NIS, averaged over nis_filter_s (or each sample's)
         nis = cycle.nis
+        if self._nis_alpha == 1.0:
+            nis_mean = nis
+        else:
+            nis_mean = state.nis_mean + self._nis_alpha * (nis - state.nis_mean) if nis == nis else state.nis_mean
         nis_high = (min(state.nis_high + 1, self._nis_cycles)
-                    if nis > c.nis_threshold and abs(omega) < c.nis_rate_max else 0)
+                    if nis_mean > c.nis_threshold and abs(omega) < c.nis_rate_max else 0)
         battery_v = state.battery_v
         volts = meas.battery_v
         if volts == volts and abs(volts) != math.inf:
             battery_v = volts if battery_v != battery_v else battery_v + self._battery_alpha * (volts - battery_v)
+            battery_flagged = 0
+        else:  # a battery measured before and no longer
+            battery_flagged = (min(state.battery_flagged + 1, n_fault)
+                               if c.battery_sensor_check and battery_v == battery_v else 0)
+        status = inputs.device_status if c.device_status_check else 0
+        if status != state.device_status:
+            events = _status_events(state.device_status, status, engaged_before) or None
         if (tilt_flagged == n_fault or gyro_flagged == n_fault or pot_flagged == n_fault or nis_high == self._nis_cycles
-                or gyro_repeats == self._stuck_cycles > 0 or battery_v < c.battery_low_v):
-            faults, events = self._new_faults(faults, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
-                                              nis_high, nis, battery_v)
+                or gyro_repeats == self._stuck_cycles > 0 or battery_v < c.battery_low_v or tilt_stuck
+                or battery_flagged == n_fault or status & _STATUS_BROWNOUT):
+            faults, found = self._new_faults(faults, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
+                                             nis_high, nis_mean, battery_v, tilt, tilt_stuck, tilt_motion,
+                                             battery_flagged, status)
+            if found:
+                events = (events or []) + found
 
         speed = self.wheel_radius * 0.5 * (cycle.omega_left + cycle.omega_right)
         if not math.isfinite(speed):
@@ -288,9 +335,13 @@ class Supervisor:
         stopped = (mode == _SHUTDOWN and estimate_ok and abs(speed) < c.stop_speed and abs(theta) < c.stop_pitch
                    and abs(omega) < c.arm_rate)
         stopped_cycles = state.stopped_cycles + 1 if stopped else 0
+        # falling: beyond fall_pitch and not heading back, or beyond fall_pitch_certain; held fall_cycles
+        falling = estimate_ok and abs(theta) > c.fall_pitch and (
+            not c.fall_pitch_certain or abs(theta) > c.fall_pitch_certain or theta * omega >= 0.0)
+        fall_cycles = state.fall_cycles + 1 if falling and engaged_before else 0
 
-        target, why = self._transition(state, inputs.samples_missed, estimate_ok, theta, omega, faults, battery_v,
-                                       stopped_cycles)
+        target, why = self._transition(state, inputs, estimate_ok, theta, faults, battery_v, stopped_cycles,
+                                       fall_cycles, status)
         if target != mode:
             if events is None:
                 events = []
@@ -320,17 +371,19 @@ class Supervisor:
         else:
             limit, integral, theta_ref = c.speed_max, 0.0, 0.0
             duty_l = duty_r = 0.0
-            brake = True
+            brake = target != _FALLBACK      # the device drives in its fallback: no brake from the host
         steer = not faults & _POT
         new_state = SupervisorState(target, mode_cycles, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                     nis_high, faults, battery_v, shutdown_cycles, stopped_cycles, limit, integral,
-                                    theta_ref, steer)
+                                    theta_ref, steer, fall_cycles, nis_mean, tilt, tilt_repeats, tilt_motion,
+                                    battery_flagged, status)
         return new_state, SupervisorDecision(target, duty_l, duty_r, brake, engaged, speed, limit, theta_ref, steer,
                                              tuple(events) if events else _NO_EVENTS)
 
     # -- pieces ----------------------------------------------------------------------
     def _new_faults(self, faults: int, tilt_flagged: int, gyro_flagged: int, pot_flagged: int, gyro: float,
-                    gyro_repeats: int, nis_high: int, nis: float, battery_v: float
+                    gyro_repeats: int, nis_high: int, nis: float, battery_v: float, tilt: float, tilt_stuck: bool,
+                    tilt_motion: float, battery_flagged: int, status: int
                     ) -> tuple[int, list[SupervisorEvent] | None]:
         """The faults found this cycle latched into ``faults``, with their events (None:
         none new)."""
@@ -341,6 +394,12 @@ class Supervisor:
             faults |= _TILT
             events.append(SupervisorEvent(Level.ERROR, "tilt_fault",
                                           f"tilt sensor implausible for {c.sensor_fault_s:g} s: not used"))
+        if tilt_stuck and not faults & _TILT:
+            faults |= _TILT
+            events.append(SupervisorEvent(Level.ERROR, "tilt_fault",
+                                          f"tilt reading frozen at {math.degrees(tilt):.2f}° for {c.tilt_stuck_s:g} s "
+                                          f"while the estimate shows {math.degrees(tilt_motion):.1f}° of pitch "
+                                          "motion: not used"))
         if gyro_flagged == n_fault and not faults & _GYRO:
             faults |= _GYRO
             events.append(SupervisorEvent(Level.ERROR, "gyro_fault",
@@ -354,11 +413,12 @@ class Supervisor:
             events.append(SupervisorEvent(Level.WARNING, "pot_fault",
                                           f"handlebar pot implausible for {c.sensor_fault_s:g} s: "
                                           "steering off, yaw held"))
-        if nis_high == self._nis_cycles and not faults & _GYRO_UNUSABLE:
+        if nis_high == self._nis_cycles and not faults & (_GYRO | _DISAGREEMENT):
             faults |= _DISAGREEMENT
             events.append(SupervisorEvent(Level.ERROR, "sensor_disagreement",
                                           f"gyro and tilt sensor disagree (NIS {nis:.3g} > {c.nis_threshold:g} "
-                                          f"for {c.nis_s:g} s): gyro distrusted"))
+                                          f"for {c.nis_s:g} s): " + ("gyro distrusted" if c.disagreement_masks_gyro
+                                                                     else "stopping on both")))
         if battery_v < c.battery_low_v and not faults & _BATTERY_LOW:
             faults |= _BATTERY_LOW
             events.append(SupervisorEvent(Level.WARNING, "battery_low",
@@ -367,43 +427,67 @@ class Supervisor:
             faults |= _BATTERY_EMPTY
             events.append(SupervisorEvent(Level.ERROR, "battery_empty",
                                           f"battery {battery_v:.2f} V below {c.battery_shutdown_v:g} V"))
+        if battery_flagged == n_fault and not faults & _BATTERY_SENSOR:
+            faults |= _BATTERY_SENSOR
+            events.append(SupervisorEvent(Level.WARNING, "battery_sensor_fault",
+                                          f"battery reading lost for {c.sensor_fault_s:g} s (last {battery_v:.2f} V): "
+                                          "a low battery cannot be seen, speed limited"))
+        if status & _STATUS_BROWNOUT and not faults & _BROWNOUT:
+            faults |= _BROWNOUT
+            events.append(SupervisorEvent(Level.ERROR, "brownout",
+                                          "the microcontroller reports a supply brownout: stopping, no re-arming"))
         return faults, events or None
 
-    def _transition(self, state: SupervisorState, samples_missed: int, estimate_ok: bool, theta: float,
-                    omega: float, faults: int, battery_v: float, stopped_cycles: int) -> tuple[Mode, str]:
+    def _transition(self, state: SupervisorState, inputs: SupervisorInputs, estimate_ok: bool, theta: float,
+                    faults: int, battery_v: float, stopped_cycles: int, fall_cycles: int, status: int
+                    ) -> tuple[Mode, str]:
         """(the mode after this cycle, why it changed), the most urgent cause first."""
         c = self.config
         mode = state.mode
-        if samples_missed >= c.stream_lost_periods:
-            if mode != _STREAM_LOST:
-                return _STREAM_LOST, f"no sample for {samples_missed} periods"
+        samples_missed, late, stop = inputs.samples_missed, inputs.late_periods, inputs.stop_request
+        fallback_began = status & _STATUS_FALLBACK and not state.device_status & _STATUS_FALLBACK
+        if samples_missed >= c.stream_lost_periods or late >= c.stream_lost_periods:
+            if mode != _STREAM_LOST and mode != _FALLBACK:
+                return _STREAM_LOST, (f"no sample for {samples_missed} periods" if samples_missed >= c.stream_lost_periods
+                                      else f"sample {late} periods late (a stalled stream)")
+        elif fallback_began and mode != _FALLBACK and mode != _FALLEN:
+            return _FALLBACK, "the microcontroller balances on its own (it missed the host's commands)"
         elif _IS_ENGAGED[mode]:
             if not estimate_ok:
                 return _FAULT, ("no pitch estimate (no valid pitch sensor)" if not math.isfinite(theta)
                                 else "non-finite controller output")
-            if abs(theta) > c.fall_pitch:
+            if fall_cycles >= self._fall_cycles:
                 return _FALLEN, f"|pitch| {math.degrees(abs(theta)):.1f}° beyond {math.degrees(c.fall_pitch):.0f}°"
-            if faults & _BATTERY_EMPTY and mode != _SHUTDOWN:
-                return _SHUTDOWN, f"battery {battery_v:.2f} V below {c.battery_shutdown_v:g} V"
+            if stop and mode != _SHUTDOWN:
+                return _SHUTDOWN, _STOP_REASONS.get(stop, f"stop requested ({stop})")
+            if faults & (_BATTERY_EMPTY | _BROWNOUT) and mode != _SHUTDOWN:
+                return _SHUTDOWN, ("supply brownout" if faults & _BROWNOUT
+                                   else f"battery {battery_v:.2f} V below {c.battery_shutdown_v:g} V")
             if faults & _PITCH_SENSOR and (mode == _RUNNING or mode == _LIMITED):
                 return _DEGRADED, self._degraded_reason(faults)
-            if mode == _RUNNING and faults & (_BATTERY_LOW | _POT):
+            if mode == _RUNNING and faults & _LIMITING:
                 return _LIMITED, ("handlebar pot failed: no steering" if faults & _POT
-                                  else f"battery {battery_v:.2f} V low")
+                                  else f"battery {battery_v:.2f} V low" if faults & _BATTERY_LOW
+                                  else "battery not measured")
             if mode == _DEGRADED and state.mode_cycles + 1 >= self._warning_cycles:
                 return _SHUTDOWN, f"{c.warning_s:g} s on one pitch sensor"
             if mode == _SHUTDOWN and stopped_cycles >= self._hold_cycles:
                 return _DISARMED, f"stopped and upright for {c.stop_hold_s:g} s: shutdown complete"
+        elif mode == _FALLBACK and not status & _STATUS_FALLBACK:
+            return _DISARMED, ("the microcontroller brought the vehicle to rest and cut the motors"
+                               if status & _STATUS_FALLBACK_DONE else "the microcontroller ended its fallback")
         else:
+            omega = inputs.cycle.omega
             ready = (estimate_ok and abs(theta) < c.arm_pitch and abs(omega) < c.arm_rate
-                     and not faults & _NO_ARMING and samples_missed == 0)
+                     and not faults & _NO_ARMING and samples_missed == 0 and late == 0 and not stop)
             if mode == _ARMING:
                 if not ready:
                     return _DISARMED, self._not_ready_reason(estimate_ok, theta, omega, faults)
                 if state.mode_cycles + 1 >= self._arm_cycles:
                     return _RUNNING, f"upright and still for {c.arm_s:g} s: motors engaged"
             elif ready:
-                return _ARMING, "upright and still"
+                return _ARMING, ("upright and still: taking over from the microcontroller" if mode == _FALLBACK
+                                 else "upright and still")
         return mode, ""
 
     def _speed_limit(self, state: SupervisorState, target: Mode, speed: float) -> float:
@@ -433,13 +517,14 @@ class Supervisor:
         theta_ref = state.theta_ref + max(-step, min(step, target - state.theta_ref))
         return integral, theta_ref
 
-    @staticmethod
-    def _degraded_reason(faults: int) -> str:
+    def _degraded_reason(self, faults: int) -> str:
         if faults & _TILT:
             return "tilt sensor failed: balancing on the gyro"
         if faults & _GYRO:
             return "gyro failed: balancing on the tilt sensor"
-        return "gyro distrusted (disagrees with the tilt sensor): balancing on the tilt sensor"
+        if self.config.disagreement_masks_gyro:
+            return "gyro distrusted (disagrees with the tilt sensor): balancing on the tilt sensor"
+        return "gyro and tilt sensor disagree: balancing on both to a stop"
 
     def _not_ready_reason(self, estimate_ok: bool, theta: float, omega: float, faults: int) -> str:
         c = self.config
@@ -454,6 +539,48 @@ class Supervisor:
         return "samples missed"
 
 
+_STATUS_BROWNOUT, _STATUS_FALLBACK, _STATUS_FALLBACK_DONE = (int(Status.BROWNOUT), int(Status.FALLBACK),
+                                                         int(Status.FALLBACK_DONE))
+_STOP_REASONS = {int(StopRequest.RIDE_END): "ride time over: stopping", int(StopRequest.OPERATOR): "operator stop: stopping"}
+
+#: (level when set, level when cleared, what the bit means) of each device status bit; ARMED and
+#: BRAKE echo the host's own requests and are events only when they contradict them (_ECHOED)
+_STATUS_MEANINGS = {
+    int(Status.ARMED): (Level.INFO, Level.ERROR, "H-bridges enabled"),
+    int(Status.WATCHDOG_TRIPPED): (Level.ERROR, Level.INFO, "device command watchdog tripped (no host command in time)"),
+    int(Status.ADC_OVERRUN): (Level.WARNING, Level.INFO, "device ADC overrun (the counts repeat the previous ones)"),
+    int(Status.BROWNOUT): (Level.ERROR, Level.INFO, "device supply brownout"),
+    int(Status.BRAKE): (Level.ERROR, Level.INFO, "H-bridges in brake"),
+    int(Status.FALLBACK): (Level.ERROR, Level.WARNING, "device balancing on its own fallback law"),
+    int(Status.FALLBACK_DONE): (Level.WARNING, Level.INFO, "device fallback at rest, motors cut"),
+}
+
+
+_ECHOED = int(Status.ARMED | Status.BRAKE)
+
+
+def _status_events(before: int, now: int, engaged: bool) -> list[SupervisorEvent]:
+    """One event per device status bit that changed between two samples; ARMED cleared
+    or BRAKE set only while the host drives (the device overriding it)."""
+    events = []
+    changed = before ^ now
+    if not engaged:
+        changed &= ~_ECHOED
+    else:
+        changed &= ~(now & int(Status.ARMED)) & ~(before & int(Status.BRAKE))
+    for bit, (set_level, clear_level, meaning) in _STATUS_MEANINGS.items():
+        if changed & bit:
+            on = bool(now & bit)
+            events.append(SupervisorEvent(set_level if on else clear_level, "device_status",
+                                          f"{meaning}: {'set' if on else 'cleared'} (status 0x{now:02x})"))
+    unknown = changed & ~sum(_STATUS_MEANINGS)
+    if unknown:
+        events.append(SupervisorEvent(Level.WARNING, "device_status", f"unknown device status bits 0x{unknown:02x} "
+                                                                      f"changed (status 0x{now:02x})"))
+    return events
+
+
 _LEVELS = {Mode.DISARMED: Level.INFO, Mode.ARMING: Level.INFO, Mode.RUNNING: Level.INFO,
            Mode.LIMITED: Level.WARNING, Mode.DEGRADED: Level.WARNING, Mode.SAFETY_SHUTDOWN: Level.WARNING,
-           Mode.FALLEN: Level.ERROR, Mode.STREAM_LOST: Level.ERROR, Mode.FAULT: Level.ERROR}
+           Mode.FALLEN: Level.ERROR, Mode.STREAM_LOST: Level.ERROR, Mode.FAULT: Level.ERROR,
+           Mode.DEVICE_FALLBACK: Level.ERROR}

@@ -12,23 +12,13 @@ magnitude = PWM duty, 1.0 = 100 %).
 
 from __future__ import annotations
 
-import enum
 import importlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from htv_ctrl.device_status import Status  # noqa: F401  (re-exported: the HAL's status bits)
 from htv_ctrl.errors import ConfigError
-
-
-class Status(enum.IntFlag):
-    """Status bits the microcontroller sends with every sample."""
-
-    ARMED = 0x01            # the H-bridges are enabled
-    WATCHDOG_TRIPPED = 0x02  # no command for the watchdog time: PWM forced off
-    ADC_OVERRUN = 0x04       # a conversion was missed; counts are the previous ones
-    BROWNOUT = 0x08          # supply dipped below the microcontroller's threshold
-    BRAKE = 0x10             # the H-bridges are in brake (both low sides on)
 
 
 class Sample(NamedTuple):

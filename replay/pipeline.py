@@ -129,7 +129,8 @@ class Pipeline:
         readings = self.readings(sample)
         meas = self.measurements(readings)
         sup = state.supervisor
-        cycle = self.controller.output(state.controller, self.supervisor.trusted(sup, meas), sup.theta_ref, sup.steer)
+        cycle = self.controller.output(state.controller, self.supervisor.trusted(sup, meas), sup.theta_ref, sup.steer,
+                                       samples_missed)
         sup_state, decision = self.supervisor.step(sup, SupervisorInputs(meas, cycle, samples_missed, late_periods,
                                                                          stop_request, sample.status))
         bridge_state, bridge = self.bridge.step(state.bridge, decision.duty_left, decision.duty_right, decision.brake)

@@ -49,7 +49,8 @@ class Run:
     def step(self, n=1, cyc=None, missed=0, meas=None, battery=25.0, **flags):
         for _ in range(n):
             self._k += 1
-            m = meas if meas is not None else Measurements(0.0, 1e-4 * (self._k % 7), 0.0, battery, **flags)
+            m = meas if meas is not None else Measurements(1e-4 * (self._k % 5), 1e-4 * (self._k % 7), 0.0, battery,
+                                                           **flags)
             before = self.state.mode
             self.state, d = self.sup.step(self.state, SupervisorInputs(m, cyc or cycle(), missed))
             self.decisions.append(d)
@@ -102,8 +103,9 @@ def test_arming_restarts_when_the_vehicle_tips_or_moves(theta, omega, reason):
 @pytest.mark.parametrize("sign", [1, -1])
 def test_a_fall_cuts_the_motors_at_once_and_latches_until_rearmed_upright(sign):
     run = Run().arm()
-    d = run.step(cyc=cycle(theta=sign * (SUP.fall_pitch + 1e-3)))
-    assert d.mode == Mode.FALLEN and d.events[-1].level == Level.ERROR and "beyond 30°" in d.events[-1].message
+    assert run.step(cyc=cycle(theta=sign * (SUP.fall_pitch + 1e-3))).engaged   # one cycle may be an outlier
+    d = run.step(cyc=cycle(theta=sign * (SUP.fall_pitch + 1e-3)))            # off in the second
+    assert d.mode == Mode.FALLEN and d.events[-1].level == Level.ERROR and "beyond 15°" in d.events[-1].message
     d = run.step(n=400, cyc=cycle(omega=math.radians(30.0)))   # upright again but moving: latched
     assert d.mode == Mode.FALLEN
     run.step(n=cycles(SUP.arm_s) + 1)
@@ -115,7 +117,7 @@ def test_a_lost_stream_zeroes_the_duty_in_the_same_cycle():
     run = Run().arm()
     assert run.step(missed=SUP.stream_lost_periods - 1).engaged
     d = run.step(missed=SUP.stream_lost_periods)
-    assert d.mode == Mode.STREAM_LOST and "no sample for 4 periods" in d.events[0].message
+    assert d.mode == Mode.STREAM_LOST and f"no sample for {SUP.stream_lost_periods} periods" in d.events[0].message
     run.step(n=cycles(SUP.arm_s) + 1)            # samples again, upright and still: re-armed
     assert run.state.mode == Mode.RUNNING
 
@@ -151,7 +153,7 @@ def test_a_flagged_pitch_sensor_must_persist_for_sensor_fault_s_then_degrades(se
 def test_disagreement_distrusts_the_gyro_after_nis_s_of_slow_motion():
     n = cycles(SUP.nis_s)
     high = SUP.nis_threshold * 1.01
-    run = Run().arm()
+    run = Run("supervisor.nis_filter_s=0").arm()      # each sample's NIS (the rule of format-2 logs)
     run.step(n=n - 1, cyc=cycle(nis=high))
     run.step()
     run.step(n=3 * n, cyc=cycle(nis=high, omega=SUP.nis_rate_max * 1.01))   # fast pitch motion: not counted
@@ -161,6 +163,78 @@ def test_disagreement_distrusts_the_gyro_after_nis_s_of_slow_motion():
     d = run.step(cyc=cycle(nis=high))
     assert [e.name for e in d.events] == ["sensor_disagreement", "degraded"]
     assert run.sup.trusted(run.state, OK).gyro_ok is False
+
+
+def test_the_averaged_nis_rides_out_single_outliers_and_catches_a_lasting_disagreement():
+    run = Run().arm()
+    for _ in range(5):                                    # a rider's swing: one huge sample in 2 s
+        run.step(cyc=cycle(nis=20.0 * SUP.nis_threshold))
+        run.step(n=399, cyc=cycle(nis=0.2))
+    assert run.state.mode == Mode.RUNNING and not run.state.faults
+    run.step(n=cycles(SUP.nis_filter_s * 3 + SUP.nis_s), cyc=cycle(nis=2.0 * SUP.nis_threshold))
+    assert run.state.mode == Mode.DEGRADED and "sensor_disagreement" in run.events()
+
+
+def test_a_frozen_tilt_reading_while_the_vehicle_pitches_counts_as_failed():
+    n = cycles(SUP.tilt_stuck_s)
+    run = Run().arm()
+    for k in range(3 * n):                                     # unchanged and still: not a fault
+        run.step(meas=Measurements(0.0123, 1e-4 * (k % 7), 0.0, 25.0), cyc=cycle(omega=0.0))
+    assert run.state.mode == Mode.RUNNING
+    for k in range(n):                                         # 10°/s for tilt_stuck_s, reading frozen
+        run.step(meas=Measurements(0.0123, 1e-4 * (k % 7), 0.0, 25.0), cyc=cycle(omega=math.radians(10.0)))
+    assert run.state.mode == Mode.DEGRADED and "tilt_fault" in run.events()
+    assert run.sup.trusted(run.state, OK).tilt_ok is False
+
+
+def test_a_lost_battery_reading_limits_the_speed_with_an_event():
+    run = Run().arm()
+    run.step(n=cycles(0.5), battery=25.0)
+    run.step(n=cycles(SUP.sensor_fault_s), battery=math.nan)
+    assert run.state.mode == Mode.LIMITED and "battery_sensor_fault" in run.events()
+
+
+def test_a_fall_needs_the_pitch_heading_away_until_fall_pitch_certain():
+    beyond = SUP.fall_pitch + 1e-3
+    run = Run().arm()
+    run.step(n=5, cyc=cycle(theta=beyond, omega=-0.5))   # beyond, but coming back upright: riding on
+    assert run.state.mode == Mode.RUNNING
+    run.step(n=2, cyc=cycle(theta=SUP.fall_pitch_certain + 1e-3, omega=-0.5))
+    assert run.state.mode == Mode.FALLEN
+
+
+@pytest.mark.parametrize("stop,why", [(1, "ride time over"), (2, "operator stop")])
+def test_a_stop_request_brings_the_vehicle_to_rest_then_disarms(stop, why):
+    from htv_ctrl.supervisor import StopRequest
+
+    run = Run().arm()
+    sup_inputs = SupervisorInputs(OK, cycle(speed=1.0), 0, 0, int(StopRequest(stop)))
+    run.state, d = run.sup.step(run.state, sup_inputs)
+    assert d.mode == Mode.SAFETY_SHUTDOWN and d.engaged and why in d.events[-1].message
+    for _ in range(cycles(SUP.stop_hold_s) + 1):         # stopped and upright
+        run.state, d = run.sup.step(run.state, sup_inputs._replace(cycle=cycle()))
+    assert d.mode == Mode.DISARMED and d.brake
+    for _ in range(cycles(SUP.arm_s) * 2):               # no re-arming while the stop is asked for
+        run.state, d = run.sup.step(run.state, sup_inputs._replace(cycle=cycle()))
+    assert d.mode == Mode.DISARMED
+
+
+def test_device_status_changes_are_events_and_its_fallback_is_not_fought():
+    from htv_ctrl.device_status import Status
+
+    run = Run().arm()
+    armed = int(Status.ARMED)
+    run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=armed))
+    run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=armed | int(Status.ADC_OVERRUN)))
+    assert d.engaged and [e.name for e in d.events] == ["device_status"] and "ADC overrun" in d.events[0].message
+    fallback = armed | int(Status.WATCHDOG_TRIPPED | Status.FALLBACK)
+    run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback))
+    assert d.mode == Mode.DEVICE_FALLBACK and not d.engaged and not d.brake      # hands off, no brake
+    for _ in range(cycles(SUP.arm_s) + 2):                                       # upright and still: take over
+        run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback))
+    assert d.mode == Mode.RUNNING
+    run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback | int(Status.BROWNOUT)))
+    assert "brownout" in [e.name for e in d.events] and d.mode == Mode.SAFETY_SHUTDOWN
 
 
 def test_a_frozen_gyro_reading_while_riding_counts_as_failed():
@@ -239,7 +313,8 @@ def test_the_battery_is_filtered_then_limits_speed_then_shuts_down():
     run = Run().arm()
     run.step(n=cycles(0.2), battery=22.0)               # a load sag: ridden out
     run.step(n=cycles(2.0))
-    run.step(n=cycles(0.5), battery=math.nan)           # not measured: ignored
+    run.step(n=cycles(SUP.sensor_fault_s) - 1, battery=math.nan)   # a glitch shorter than sensor_fault_s
+    assert run.state.mode == Mode.RUNNING
     assert run.state.mode == Mode.RUNNING
     v0 = run.state.battery_v
     crossing = -SUP.battery_filter_s * math.log((SUP.battery_low_v - 23.6) / (v0 - 23.6))
@@ -268,7 +343,7 @@ def _random_inputs(seed, n=3000):
                             bool(rng.random() > 0.01), bool(rng.random() > 0.01), bool(rng.random() > 0.01))
         cyc = cycle(theta=float(rng.normal(0, 0.05)), omega=float(rng.normal(0, 0.05)),
                     nis=float(rng.exponential(0.2)), speed=float(rng.normal(0.5, 1.0)))
-        out.append(SupervisorInputs(meas, cyc, int(rng.random() < 0.002) * 5))
+        out.append(SupervisorInputs(meas, cyc, int(rng.random() < 0.002) * (SUP.stream_lost_periods + 2)))
     return out
 
 

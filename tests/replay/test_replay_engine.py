@@ -50,9 +50,7 @@ def test_a_sim_log_replays_exactly(tmp_path, rider, filter_kind):
     assert report.cycles == summary["cycles"] > 0
     assert report.exact and report.mismatches == 0 and report.first_mismatch is None
     assert report.max_abs_diff == 0.0 and report.truncated_at is None
-    if filter_kind == "lpf":  # the first-order filters fall on the sim; the fall is a decision replayed too
-        assert summary["final_mode"] == "FALLEN"
-        assert engine.replay(engine.load_ride(log)).modes[-1] == "FALLEN"
+    assert engine.replay(engine.load_ride(log)).modes[-1] == summary["final_mode"]
 
 
 def test_a_log_with_lost_frames_replays_exactly_with_the_samples_missed(tmp_path):

@@ -37,10 +37,17 @@ def test_each_rider_rides_the_lean_and_turn_scenario(rider):
     assert summary["frames_bad"] == 0 and summary["frames_lost"] == 0
 
 
-def test_the_papers_first_order_filters_let_the_vehicle_fall():
-    # documented in FilterConfig: the tilt accelerometer reads the commanded acceleration
+def test_the_papers_first_order_filters_ride_once_the_acceleration_compensation_is_bounded():
+    # the commanded acceleration of (34)/(35) reaches 30 m/s² at the first push; compensated
+    # unbounded it ran the first-order estimate to -37° in 0.1 s on an upright vehicle (FilterConfig)
     summary, worst, final = _ride("85", duration=20.0, settings=("filter.kind=lpf",))
-    assert final.fallen or summary["faults"]
+    assert not final.fallen and not summary["faults"] and summary["final_mode"] == "RUNNING"
+
+
+def test_unbounded_compensation_runs_the_first_order_estimate_away_on_an_upright_vehicle():
+    summary, worst, final = _ride("85", duration=5.0, settings=("filter.kind=lpf", "filter.accel_compensation_max=0"))
+    assert summary["final_mode"] == "FALLEN" and summary["max_abs_pitch_deg"] > 15.0
+    assert math.degrees(worst["pitch"]) < 5.0      # the truth: it never fell
 
 
 def test_without_acceleration_compensation_the_kalman_filter_does_not_ride_either():
