@@ -123,13 +123,17 @@ class FilterConfig:
                                             "off in 2 s); 2 m/s² ≈ g·tan 12° is more than an upright vehicle "
                                             "sustains", "m/s²", min=0.0, legacy=0.0)
     gyro_accel_max: float = _f(20.0, "a gyro sample that differs from the last one used by more than this "
-                                     "times the period is an outlier (a spike): the last one is used instead, for "
-                                     "at most bridge_max_periods (0 = off); healthy rides of 45-130 kg riders "
+                                     "times the period is an outlier (a spike): the last one is used instead, "
+                                     "once (0 = off); healthy rides of 45-130 kg riders "
                                      "change the rate by at most 2.4 rad/s² between samples", "rad/s²",
                                min=0.0, legacy=0.0)
-    tilt_gate: float = _f(16.0, "Kalman: a tilt sample whose NIS (ν²/S) is above this is an outlier and does "
-                                "not update the estimate (4σ; 0 = off); the NIS is still reported for the "
+    tilt_gate: float = _f(9.0, "Kalman: a tilt sample whose NIS (ν²/S) is above this is an outlier and does "
+                                "not update the estimate (3σ; in a violent push the accelerometer reads the push "
+                                "and would drag the estimate 5° behind; 0 = off); the NIS is still reported for the "
                                 "supervisor's cross-check", "", min=0.0, legacy=0.0)
+    tilt_gate_max_s: float = _f(0.5, "longest run of tilt samples the gate refuses: a disagreement that lasts "
+                                      "longer is no outlier, and the tilt updates again (a 35° glitch of 0.2 s is "
+                                      "refused whole)", "s", min=0.0, max=10.0)
     bridge_max_periods: int = _f(10, "periods bridged on the estimator's prediction (the last gyro rate, no "
                                      "tilt update): a sample gap, both pitch sensors flagged at once, or a held "
                                      "gyro outlier; longer, and the estimate is lost (0 = no bridging)", "periods",
@@ -222,6 +226,11 @@ class SupervisorConfig:
     fall_pitch_certain: float = _f(math.radians(18.0), "|θ̂| beyond which the vehicle has fallen whatever its pitch "
                                                        "rate (0 = fall_pitch alone decides, as before)", "rad",
                                    min=0.0, max=1.5, legacy=0.0)
+    fall_rate: float = _f(math.radians(70.0), "a gyro rate this high (or over its range) heading away from "
+                                              "upright, with |θ̂| beyond fall_rate_pitch, is a fall: a pitch rate "
+                                              "no rider makes, seen before the estimate, which lags a violent "
+                                              "fall (0 = off)", "rad/s", min=0.0, legacy=0.0)
+    fall_rate_pitch: float = _f(math.radians(8.0), "|θ̂| beyond which fall_rate counts", "rad", min=0.0, max=1.5)
     fall_cycles: int = _f(2, "cycles in a row beyond the fall rule before the motors go off (one outlier "
                              "sample is no fall; 2 = off in the second cycle)", "cycles", min=1, max=10, legacy=1)
     stream_lost_periods: int = _f(10, "sample periods without a sample (or this late) that count as a lost "
@@ -252,6 +261,9 @@ class SupervisorConfig:
                                              "stops a biased gyro within shutdown_s for 60-85 kg riders) or stop on "
                                              "both (False: a weak motor or a heavy rider disagree too, and the "
                                              "tilt-only observer's nominal model holds neither)", "")
+    gyro_outliers_per_s: float = _f(5.0, "gyro spikes held by the estimator (filter.gyro_accel_max) at this rate, "
+                                         "averaged over 1 s, are a fault: logged, speed limited, riding on (0 = off)",
+                                    "1/s", min=0.0, legacy=0.0)
     battery_sensor_check: bool = _f(True, "a battery reading that was valid and is lost for sensor_fault_s raises "
                                           "a fault: low battery can no longer be seen, so the speed is limited",
                                     "", legacy=False)

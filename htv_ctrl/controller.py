@@ -47,7 +47,9 @@ class Measurements(NamedTuple):
     ``theta_tilt`` tilt sensor pitch [rad] (+ forward); ``omega_gyro`` gyro pitch rate
     [rad/s]; ``delta`` handlebar yaw error [rad] (actual minus intended heading, the δ
     that (17) drives to zero); ``battery_v`` [V] (NaN when not measured); the ``*_ok``
-    flags are False when the adapter flagged the value implausible."""
+    flags are False when the adapter flagged the value implausible; ``gyro_overrange``
+    True when the gyro reads beyond its rated range or at its output limit (flagged,
+    but not a disconnect: the true rate is at least the reading — a fall cue)."""
 
     theta_tilt: float
     omega_gyro: float
@@ -56,6 +58,7 @@ class Measurements(NamedTuple):
     tilt_ok: bool = True
     gyro_ok: bool = True
     pot_ok: bool = True
+    gyro_overrange: bool = False
 
 
 class TiltObserverState(NamedTuple):
@@ -227,7 +230,8 @@ class Controller:
         self.estimator: FirstOrderEstimator | KalmanEstimator
         if f.kind == "kalman":
             self.estimator = KalmanEstimator(TiltGyroKalman(config.rate_hz, f.q_theta, f.q_bias, f.r_tilt,
-                                                            gate=f.tilt_gate))
+                                                            gate=f.tilt_gate,
+                                                            gate_max_periods=math.ceil(f.tilt_gate_max_s * config.rate_hz)))
         else:
             self.estimator = FirstOrderEstimator(f.theta_cutoff_hz, f.omega_cutoff_hz, config.rate_hz)
         self.delta_rate = DerivativeFilter(f.delta_dot_cutoff_hz or None, config.rate_hz)
@@ -276,7 +280,8 @@ class Controller:
 
         Bridging (beyond the paper; ``filter.bridge_max_periods``): a gyro sample more
         than ``gyro_accel_max``·T from the last one used is a spike and the last rate is used
-        instead; a cycle with both pitch sensors flagged predicts on the last rate; and
+        instead, once (a second such sample in a row is a real change: a push or a fall
+        must not lag); a cycle with both pitch sensors flagged predicts on the last rate; and
         ``periods_missed`` sample periods without a sample before this one are predicted
         through on it, one estimator step each with no tilt update — each for at most
         ``bridge_max_periods`` in a row, after which a lost estimate is lost."""
@@ -284,8 +289,8 @@ class Controller:
         tilt_ok, gyro_ok = meas.tilt_ok, meas.gyro_ok
         omega_gyro, held, bridged = meas.omega_gyro, state.gyro_used, 0
         can_bridge = held == held and state.bridged < self._bridge_max
-        if gyro_ok and can_bridge and abs(omega_gyro - held) > self._gyro_step_max:
-            omega_gyro, bridged = held, state.bridged + 1          # a spike: hold the last rate
+        if gyro_ok and can_bridge and not state.bridged and abs(omega_gyro - held) > self._gyro_step_max:
+            omega_gyro, bridged = held, 1          # a spike (one sample): hold the last rate once
         elif not (tilt_ok or gyro_ok):
             if not can_bridge:
                 return self._estimate_lost(state, theta_ref)

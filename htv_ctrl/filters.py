@@ -178,7 +178,8 @@ class TiltGyroState(NamedTuple):
     ``theta`` pitch estimate θ̂ [rad]; ``bias`` gyro-bias estimate b̂ [rad/s]; ``p_tt``,
     ``p_tb``, ``p_bb`` the covariance entries P = [[p_tt, p_tb], [p_tb, p_bb]]
     [rad², rad²/s, rad²/s²] (stored once: symmetric by construction); ``tilt_rate`` the
-    state of the background derivative of θ_tilt used in the tilt-only mode.
+    state of the background derivative of θ_tilt used in the tilt-only mode; ``gated`` the
+    consecutive tilt samples the innovation gate has refused.
     """
 
     theta: float
@@ -187,6 +188,7 @@ class TiltGyroState(NamedTuple):
     p_tb: float
     p_bb: float
     tilt_rate: DerivativeState
+    gated: int = 0
 
 
 class TiltGyroEstimate(NamedTuple):
@@ -254,6 +256,9 @@ class TiltGyroKalman:
     gate: float = field(default=0.0, metadata=_meta(
         0.0, math.inf, "", "innovation gate: a tilt sample with NIS above this does not update the"
         " estimate (an outlier); 0 = every sample updates"))
+    gate_max_periods: int = field(default=100, metadata=_meta(
+        0, 10**9, "periods", "consecutive samples the gate may refuse: a disagreement that lasts longer"
+        " is no outlier, and the tilt updates again (the supervisor's NIS test judges it)"))
     period_s: float = field(init=False, repr=False)
     q_tt: float = field(init=False, repr=False)
     q_tb: float = field(init=False, repr=False)
@@ -296,7 +301,8 @@ class TiltGyroKalman:
         predict, then update.  Tilt invalid: predict only.  Gyro invalid: tilt-only mode
         (class docstring).  Both invalid: raises :class:`~htv_ctrl.errors.DeviceFault`.
         A tilt sample whose NIS ν²/S exceeds ``gate`` is not used in the update (innovation
-        gating: an outlier), its ν, S and NIS still reported.
+        gating: an outlier), its ν, S and NIS still reported — for at most
+        ``gate_max_periods`` samples in a row.
         """
         if not gyro_valid:
             if not tilt_valid:
@@ -318,10 +324,10 @@ class TiltGyroKalman:
         r = self.r_tilt
         nu = theta_tilt - theta
         s = p_tt + r
-        if self.gate and nu * nu > self.gate * s:
+        if self.gate and nu * nu > self.gate * s and state.gated < self.gate_max_periods:
             # an outlier by its innovation: predict only, but report the NIS (cross-check)
             tilt_rate, _ = self.tilt_rate.step(state.tilt_rate, theta)
-            new = TiltGyroState(theta, bias, p_tt, p_tb, p_bb, tilt_rate)
+            new = TiltGyroState(theta, bias, p_tt, p_tb, p_bb, tilt_rate, state.gated + 1)
             return new, TiltGyroEstimate(theta, omega_gyro - bias, bias, nu, s, nu * nu / s)
         k_t = p_tt / s
         k_b = p_tb / s

@@ -95,16 +95,17 @@ class Fault(enum.IntFlag):
     SHUTDOWN_OVERDUE = 0x40  # not stopped shutdown_s after the fault
     BATTERY_SENSOR = 0x80  # the battery reading was valid and is lost: low battery cannot be seen
     BROWNOUT = 0x100       # the microcontroller reported a supply brownout
+    GYRO_SPIKES = 0x200    # the estimator held gyro spikes at gyro_outliers_per_s: riding on, speed limited
 
 
 # plain ints and module-level members: IntFlag arithmetic and Enum attribute lookups cost
 # around a microsecond each, and step() runs once per control cycle
 _TILT, _GYRO, _POT, _DISAGREEMENT = int(Fault.TILT), int(Fault.GYRO), int(Fault.POT), int(Fault.DISAGREEMENT)
 _BATTERY_LOW, _BATTERY_EMPTY, _OVERDUE = int(Fault.BATTERY_LOW), int(Fault.BATTERY_EMPTY), int(Fault.SHUTDOWN_OVERDUE)
-_BATTERY_SENSOR, _BROWNOUT = int(Fault.BATTERY_SENSOR), int(Fault.BROWNOUT)
+_BATTERY_SENSOR, _BROWNOUT, _GYRO_SPIKES = int(Fault.BATTERY_SENSOR), int(Fault.BROWNOUT), int(Fault.GYRO_SPIKES)
 _PITCH_SENSOR = _TILT | _GYRO | _DISAGREEMENT
 _NO_ARMING = _TILT | _GYRO | _POT | _DISAGREEMENT | _BATTERY_EMPTY | _BROWNOUT
-_LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR       # faults that limit the speed (LIMITED)
+_LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR | _GYRO_SPIKES   # faults that limit the speed (LIMITED)
 _DISARMED, _ARMING, _RUNNING, _LIMITED = Mode.DISARMED, Mode.ARMING, Mode.RUNNING, Mode.LIMITED
 _DEGRADED, _SHUTDOWN, _FALLEN, _STREAM_LOST, _FAULT = (Mode.DEGRADED, Mode.SAFETY_SHUTDOWN, Mode.FALLEN,
                                                       Mode.STREAM_LOST, Mode.FAULT)
@@ -159,7 +160,8 @@ class SupervisorState(NamedTuple):
     to give the controller next cycle; consecutive cycles beyond the fall rule, the
     averaged NIS, the last tilt reading [rad] with its repeats and the pitch motion [rad]
     the estimate showed meanwhile, consecutive cycles of a lost battery reading, and the
-    device status bits of the last sample."""
+    device status bits of the last sample, and the held gyro spikes per second (averaged
+    over 1 s)."""
 
     mode: Mode = Mode.DISARMED
     mode_cycles: int = 0
@@ -184,6 +186,7 @@ class SupervisorState(NamedTuple):
     tilt_motion: float = 0.0
     battery_flagged: int = 0
     device_status: int = 0
+    gyro_spikes: float = 0.0
 
 
 class SupervisorDecision(NamedTuple):
@@ -212,7 +215,7 @@ class Supervisor:
     __slots__ = ("config", "rate_hz", "period_s", "wheel_radius", "_arm_cycles", "_fault_cycles",
                  "_nis_cycles", "_stuck_cycles", "_hold_cycles", "_shutdown_cycles", "_warning_cycles", "_ref_step",
                  "_leak", "_battery_alpha", "_decel_step", "_caps", "_integral_bound", "_fall_cycles",
-                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked")
+                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked", "_spike_decay")
 
     def __init__(self, config: SupervisorConfig, rate_hz: float, wheel_radius: float) -> None:
         self.config = config
@@ -232,6 +235,7 @@ class Supervisor:
         self._warning_cycles = cycles(c.warning_s)
         self._shutdown_cycles = cycles(c.shutdown_s)
         self._fall_cycles = c.fall_cycles
+        self._spike_decay = math.exp(-T)                      # the spike rate's 1 s average, per cycle
         distrusted = _DISAGREEMENT if c.disagreement_masks_gyro else 0
         self._gyro_unusable = _GYRO | distrusted              # faults for which the controller ignores the gyro
         self._masked = _TILT | _GYRO | _POT | distrusted      # faults that mask a sensor from the controller
@@ -315,15 +319,19 @@ class Supervisor:
         else:  # a battery measured before and no longer
             battery_flagged = (min(state.battery_flagged + 1, n_fault)
                                if c.battery_sensor_check and battery_v == battery_v else 0)
+        # gyro spikes the estimator held (a sample bridged while the gyro reads valid): their rate
+        held_spike = cycle.bridged > 0 and meas.gyro_ok
+        gyro_spikes = (state.gyro_spikes * self._spike_decay + held_spike) if c.gyro_outliers_per_s > 0.0 else 0.0
+        spiking = c.gyro_outliers_per_s > 0.0 and gyro_spikes >= c.gyro_outliers_per_s
         status = inputs.device_status if c.device_status_check else 0
         if status != state.device_status:
             events = _status_events(state.device_status, status, engaged_before) or None
         if (tilt_flagged == n_fault or gyro_flagged == n_fault or pot_flagged == n_fault or nis_high == self._nis_cycles
                 or gyro_repeats == self._stuck_cycles > 0 or battery_v < c.battery_low_v or tilt_stuck
-                or battery_flagged == n_fault or status & _STATUS_BROWNOUT):
+                or battery_flagged == n_fault or status & _STATUS_BROWNOUT or spiking):
             faults, found = self._new_faults(faults, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                              nis_high, nis_mean, battery_v, tilt, tilt_stuck, tilt_motion,
-                                             battery_flagged, status)
+                                             battery_flagged, status, spiking)
             if found:
                 events = (events or []) + found
 
@@ -335,9 +343,13 @@ class Supervisor:
         stopped = (mode == _SHUTDOWN and estimate_ok and abs(speed) < c.stop_speed and abs(theta) < c.stop_pitch
                    and abs(omega) < c.arm_rate)
         stopped_cycles = state.stopped_cycles + 1 if stopped else 0
-        # falling: beyond fall_pitch and not heading back, or beyond fall_pitch_certain; held fall_cycles
-        falling = estimate_ok and abs(theta) > c.fall_pitch and (
-            not c.fall_pitch_certain or abs(theta) > c.fall_pitch_certain or theta * omega >= 0.0)
+        # falling: beyond fall_pitch and not heading back, or beyond fall_pitch_certain, or a gyro rate
+        # no rider makes heading away beyond fall_rate_pitch; held fall_cycles
+        rate = meas.omega_gyro
+        falling = estimate_ok and ((abs(theta) > c.fall_pitch and (
+            not c.fall_pitch_certain or abs(theta) > c.fall_pitch_certain or theta * omega >= 0.0))
+            or (c.fall_rate > 0.0 and (meas.gyro_ok or meas.gyro_overrange) and abs(rate) >= c.fall_rate
+                and abs(theta) > c.fall_rate_pitch and theta * rate > 0.0))
         fall_cycles = state.fall_cycles + 1 if falling and engaged_before else 0
 
         target, why = self._transition(state, inputs, estimate_ok, theta, faults, battery_v, stopped_cycles,
@@ -376,14 +388,14 @@ class Supervisor:
         new_state = SupervisorState(target, mode_cycles, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                     nis_high, faults, battery_v, shutdown_cycles, stopped_cycles, limit, integral,
                                     theta_ref, steer, fall_cycles, nis_mean, tilt, tilt_repeats, tilt_motion,
-                                    battery_flagged, status)
+                                    battery_flagged, status, gyro_spikes)
         return new_state, SupervisorDecision(target, duty_l, duty_r, brake, engaged, speed, limit, theta_ref, steer,
                                              tuple(events) if events else _NO_EVENTS)
 
     # -- pieces ----------------------------------------------------------------------
     def _new_faults(self, faults: int, tilt_flagged: int, gyro_flagged: int, pot_flagged: int, gyro: float,
                     gyro_repeats: int, nis_high: int, nis: float, battery_v: float, tilt: float, tilt_stuck: bool,
-                    tilt_motion: float, battery_flagged: int, status: int
+                    tilt_motion: float, battery_flagged: int, status: int, spiking: bool
                     ) -> tuple[int, list[SupervisorEvent] | None]:
         """The faults found this cycle latched into ``faults``, with their events (None:
         none new)."""
@@ -432,6 +444,11 @@ class Supervisor:
             events.append(SupervisorEvent(Level.WARNING, "battery_sensor_fault",
                                           f"battery reading lost for {c.sensor_fault_s:g} s (last {battery_v:.2f} V): "
                                           "a low battery cannot be seen, speed limited"))
+        if spiking and not faults & _GYRO_SPIKES:
+            faults |= _GYRO_SPIKES
+            events.append(SupervisorEvent(Level.WARNING, "gyro_spikes",
+                                          f"gyro spikes at {c.gyro_outliers_per_s:g}/s held by the estimator: "
+                                          "riding on, speed limited"))
         if status & _STATUS_BROWNOUT and not faults & _BROWNOUT:
             faults |= _BROWNOUT
             events.append(SupervisorEvent(Level.ERROR, "brownout",
@@ -457,7 +474,10 @@ class Supervisor:
                 return _FAULT, ("no pitch estimate (no valid pitch sensor)" if not math.isfinite(theta)
                                 else "non-finite controller output")
             if fall_cycles >= self._fall_cycles:
-                return _FALLEN, f"|pitch| {math.degrees(abs(theta)):.1f}° beyond {math.degrees(c.fall_pitch):.0f}°"
+                if abs(theta) > c.fall_pitch:
+                    return _FALLEN, f"|pitch| {math.degrees(abs(theta)):.1f}° beyond {math.degrees(c.fall_pitch):.0f}°"
+                return _FALLEN, (f"pitch rate {math.degrees(abs(inputs.measurements.omega_gyro)):.0f}°/s away from "
+                                 f"upright at |pitch| {math.degrees(abs(theta)):.1f}°")
             if stop and mode != _SHUTDOWN:
                 return _SHUTDOWN, _STOP_REASONS.get(stop, f"stop requested ({stop})")
             if faults & (_BATTERY_EMPTY | _BROWNOUT) and mode != _SHUTDOWN:
@@ -468,7 +488,7 @@ class Supervisor:
             if mode == _RUNNING and faults & _LIMITING:
                 return _LIMITED, ("handlebar pot failed: no steering" if faults & _POT
                                   else f"battery {battery_v:.2f} V low" if faults & _BATTERY_LOW
-                                  else "battery not measured")
+                                  else "gyro spikes" if faults & _GYRO_SPIKES else "battery not measured")
             if mode == _DEGRADED and state.mode_cycles + 1 >= self._warning_cycles:
                 return _SHUTDOWN, f"{c.warning_s:g} s on one pitch sensor"
             if mode == _SHUTDOWN and stopped_cycles >= self._hold_cycles:

@@ -42,6 +42,7 @@ from htv_hw.devices import (
 from htv_hw.hal import PwmCommand, Sample
 
 _NOT_CONVERTIBLE = Reading(math.nan, int(SensorFlag.OUT_OF_RANGE))
+_OVERRANGE, _DISCONNECTED = int(SensorFlag.OUT_OF_RANGE | SensorFlag.SATURATED), int(SensorFlag.DISCONNECTED)
 
 
 class SensorReadings(NamedTuple):
@@ -106,8 +107,10 @@ class Pipeline:
     @staticmethod
     def measurements(r: SensorReadings) -> Measurements:
         """The controller's inputs: values and the adapters' plausibility as booleans."""
+        gyro_flags = r.gyro.flags
         return Measurements(r.tilt.value, r.gyro.value, r.pot.value, r.battery.value if r.battery.ok else math.nan,
-                            r.tilt.flags == 0, r.gyro.flags == 0, r.pot.flags == 0)
+                            r.tilt.flags == 0, gyro_flags == 0, r.pot.flags == 0,
+                            bool(gyro_flags & _OVERRANGE) and not gyro_flags & _DISCONNECTED)
 
     def initial_state(self, first: Sample | None = None) -> PipelineState:
         """Before the first cycle; filters start at the first sample's values."""

@@ -126,9 +126,9 @@ def test_a_fall_cuts_the_motors_within_two_cycles(rider):
         log.append((out.cycle.theta, out.decision.mode, out.command, hal.vehicle.state().pitch))
         sample = hal.read()
     crossed = next(i for i, (theta, *_) in enumerate(log) if abs(theta) > SUP.fall_pitch)
-    assert log[crossed - 1][1] == Mode.RUNNING and log[crossed - 1][2].duty_left != 0.0
-    cut = next(i for i in range(crossed, len(log)) if log[i][2].duty_left == log[i][2].duty_right == 0.0)
-    assert cut - crossed <= 2
+    cut = next(i for i, (_, mode, *_) in enumerate(log) if mode == Mode.FALLEN)
+    assert log[cut - 1][1] == Mode.RUNNING and log[cut - 1][2].duty_left != 0.0
+    assert cut - crossed <= 2        # off within two cycles of the estimate passing fall_pitch (the rate cue may be first)
     assert all(mode == Mode.FALLEN and cmd.duty_left == cmd.duty_right == 0.0 and cmd.brake
                for _, mode, cmd, _ in log[cut:])
     assert abs(log[-1][3]) > SUP.fall_pitch                               # it did fall
