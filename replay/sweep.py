@@ -11,6 +11,15 @@ the same ``open_hal("sim", …, faults=…)`` — any ``--fault`` spec works —
 gets every cycle (the estimate θ̂, Cθ, Cδ, the mode, the gains) and every event.  Nothing
 is measured from the controller's estimates except what says so (``est_*``).
 
+Two things a ride log cannot show, the simulator can.  When the supervisor cuts the motors
+of a vehicle still off the ground, a twin of the vehicle (a deep copy at that cycle) rides
+on for :data:`HOLD_CHECK_S` with the controller's own duties and the supervisor ignored
+(:func:`would_hold`): if the twin falls, the vehicle was falling anyway and the cut was
+the right answer; if it stays up, the cut dropped an upright rider.  And when the ride
+ends on a declared fall (the loop stops at FALLEN, now before the ground), the physics
+runs on with the motors as the loop left them, up to :data:`TAIL_S`, so that the ground
+contact is seen.
+
 The rides run on :mod:`replay.batch`'s runners (one process, ``--jobs`` processes, or a
 Dask ``--scheduler``); a ride that raises becomes a row with ``error`` set, never the end of
 the sweep.  :func:`totals` sums the rows; :mod:`replay.sweep_report` writes ``sweep.md``,
@@ -20,6 +29,7 @@ docs/sweep.md.  A new per-ride figure goes into :func:`measure` (and the schema)
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import defaultdict
@@ -28,16 +38,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from htv_ctrl.config import ControllerConfig
-from htv_ctrl.errors import ConfigError
+from htv_ctrl.errors import ConfigError, DeviceFault
 from htv_ctrl.model import Rider, load_rider, rider_of
 from htv_ctrl.supervisor import Fault, Mode
 from htv_hw.hal import open_hal
-from htv_hw.sim.drive import BridgeMode, Drive
+from htv_hw.sim.drive import BridgeMode
 from htv_hw.sim.faults import parse_faults
 from htv_hw.sim.scenario import scenario_preset
-from htv_hw.sim.vehicle import SampleTruth
+from htv_hw.sim.vehicle import SampleTruth, SimVehicle
 from replay import batch
-from replay.pipeline import PipelineOutput, PipelineState, ride_pipeline
+from replay.pipeline import Pipeline, PipelineOutput, PipelineState, ride_pipeline
 from replay.ride import RideLoop
 
 #: named controller configurations: the ``--set`` assignments that make each from the default
@@ -63,6 +73,11 @@ EVENT_LEVEL = 3
 OVERRUN_EVENT = "deadline overrun"
 #: at most this many events (and motor cuts) listed per ride (all are counted)
 EVENTS_LISTED = 20
+#: how long a twin with the motors left driving must stay off the ground for a cut to count
+#: as dropping an upright rider [s] (a vehicle cut at riding speed is on the ground in about 0.5 s)
+HOLD_CHECK_S = 1.5
+#: after the loop stopped at a declared fall, the physics runs on this long at most [s]
+TAIL_S = 1.0
 #: the progress bar's description and unit
 SWEEP_BAR = ("sweep", "ride")
 _DRIVE = int(BridgeMode.DRIVE)
@@ -173,14 +188,44 @@ def plan(rider_list: list[Rider], scenarios, faults, seeds, controllers, duratio
 
 
 # -- one ride --------------------------------------------------------------------------------
+def would_hold(vehicle: SimVehicle, pipeline: Pipeline, before: PipelineState, out: PipelineOutput,
+               seconds: float = HOLD_CHECK_S) -> bool | None:
+    """Whether ``vehicle``, its motors left driving from this cycle on with the
+    controller's own duties — ``out``, computed from ``before`` — shaped by the H-bridge
+    adapter and adapted as if engaged, the supervisor ignored, stays off the ground for
+    ``seconds``.  Rides a deep copy; ``vehicle`` is untouched.  None when the twin's
+    bridges refuse a duty (DeviceFault)."""
+    hook, vehicle.on_sample = vehicle.on_sample, None
+    try:
+        twin = copy.deepcopy(vehicle)
+    finally:
+        vehicle.on_sample = hook
+    state = before
+    try:
+        for _ in range(int(round(seconds * vehicle.rate_hz))):
+            bridge_state, bridge = pipeline.bridge.step(state.bridge, out.cycle.duty_left, out.cycle.duty_right)
+            twin.apply(bridge.command(0), armed=True)
+            state = PipelineState(pipeline.controller.advance(state.controller, out.cycle, True),
+                                  out.supervisor_state, bridge_state)
+            sample = twin.next_sample()
+            if twin.plant.fallen:
+                return False
+            out = pipeline.output(state, sample)
+    except DeviceFault:
+        return None
+    return True
+
+
 @dataclass
 class RideTrace:
     """What one ride leaves for the measure: the truth of every simulated sample
     (:meth:`truth`, the vehicle's ``on_sample``) and, standing in for the ride loop's
-    recorder, every cycle and event.  ``drive`` is the vehicle's
-    :class:`~htv_hw.sim.drive.Drive`, read after each cycle's command is written."""
+    recorder, every cycle and event.  ``vehicle`` is read after each cycle's command is
+    written; with a ``pipeline``, every cycle that cuts the motors of a vehicle still off
+    the ground asks :func:`would_hold` (kept in ``holds`` by the cycle's sample time)."""
 
-    drive: Drive | None
+    vehicle: SimVehicle | None
+    pipeline: Pipeline | None = None
     truths: list[SampleTruth] = field(default_factory=list)
     cycles: list[tuple] = field(default_factory=list)      # (t_ns, θ̂, Cθ, Cδ, mode)
     events: list[tuple] = field(default_factory=list)      # (t_ns, level, name, message)
@@ -188,6 +233,8 @@ class RideTrace:
     last_state: PipelineState | None = None
     last_out: PipelineOutput | None = None
     last_bridge: int = int(BridgeMode.COAST)
+    holds: dict[int, bool | None] = field(default_factory=dict)
+    loop_samples: int = 0   # the truths while the ride loop ran (the rest: the tail after a declared fall)
     # the recorder's counters, which the ride loop reads: nothing is written, nothing lost
     drops: int = 0
     errors: int = 0
@@ -204,8 +251,12 @@ class RideTrace:
         self.cycles.append((sample.t_ns, c.theta, c.c_theta, c.c_delta, int(out.decision.mode)))
         if self.first_state is None:
             self.first_state = state
+        bridge = self.vehicle.drive.mode
+        if (self.pipeline is not None and self.last_bridge == _DRIVE and bridge != _DRIVE
+                and not self.vehicle.plant.fallen):
+            self.holds[sample.t_ns] = would_hold(self.vehicle, self.pipeline, self.last_state, out)
         self.last_state, self.last_out = state, out
-        self.last_bridge = self.drive.mode
+        self.last_bridge = bridge
 
     def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
         """The ride loop's event call."""
@@ -253,45 +304,49 @@ def _driving(truth: np.ndarray, end_bridge: int) -> tuple[np.ndarray, np.ndarray
     return driving, driving & duty
 
 
-def _cuts(truth: np.ndarray, driving: np.ndarray, last_bridge: int, mode_at: dict) -> list[dict]:
+def _cuts(truth: np.ndarray, driving: np.ndarray, last_bridge: int, loop_last: int, mode_at: dict,
+          holds: dict) -> list[dict]:
     """Every motor cut: the bridges stop driving (brake or coast) after driving
     (``driving`` from :func:`_driving`).  A cut at sample k is decided after sample k
     (the bridges change over the next period), at that sample's true speed; ``cause``
     the supervisor's mode at that cycle, ``loop`` (no cycle: the ride loop's own stop on
-    a lost stream) or ``ride end`` (the loop's safe stop when the ride ends while the
-    last cycle's command, ``last_bridge``, drove)."""
+    a lost stream) or ``ride end`` (the loop's safe stop after sample ``loop_last`` when
+    the last cycle's command, ``last_bridge``, drove); ``would_hold`` from ``holds``
+    (:func:`would_hold`; None: not asked)."""
     cut_at = np.flatnonzero(driving[:-1] & ~driving[1:])   # driving up to sample k, not after it
     cuts = []
-    last = len(truth) - 1
     for k in cut_at:
         t_ns = int(truth[k, _COLUMN["t_ns"]])
-        if k == last and last_bridge == _DRIVE:
+        if k == loop_last and last_bridge == _DRIVE:
             cause = "ride end"
         elif t_ns in mode_at:
             cause = Mode(mode_at[t_ns]).name
         else:
             cause = "loop"
         cuts.append({"t_s": float(truth[k, _COLUMN["t"]]), "speed_mps": float(truth[k, _COLUMN["speed"]]),
-                     "fallen": bool(truth[k, _COLUMN["fallen"]]), "cause": cause})
+                     "fallen": bool(truth[k, _COLUMN["fallen"]]), "cause": cause, "would_hold": holds.get(t_ns)})
     return cuts
 
 
 #: how a ride fell (``fall_kind``), from the bridges at the ground contact and the last cut before it
-FALL_KINDS = ("driven", "motors off at speed", "motors off at rest", "never driven")
+FALL_KINDS = ("driven", "cut while falling", "motors off at speed", "motors off at rest", "never driven")
 
 
 def _fall_kind(truth: np.ndarray, k: int, cuts: list[dict]) -> str:
     """How the vehicle came to fall at sample ``k``: the bridges drove over the period
-    that ended there (``driven``); else by the last cut before it, at |v| of at least
-    :data:`REST_SPEED_MPS` (``motors off at speed``) or below (``motors off at rest``: a
-    stop whose rider stayed on — the simulated rider never steps off); or the motors
-    never drove (``never driven``)."""
+    that ended there (``driven``); else by the last cut before it: on a vehicle falling
+    anyway (``cut while falling``: its twin left driving fell too, :func:`would_hold`),
+    or at |v| of at least :data:`REST_SPEED_MPS` (``motors off at speed``) or below
+    (``motors off at rest``: a stop whose rider stayed on — the simulated rider never
+    steps off); or the motors never drove (``never driven``)."""
     if int(truth[k, _COLUMN["bridge"]]) == _DRIVE:
         return FALL_KINDS[0]
     before = [c for c in cuts if c["t_s"] < truth[k, _COLUMN["t"]]]
     if not before:
-        return FALL_KINDS[3]
-    return FALL_KINDS[1] if abs(before[-1]["speed_mps"]) >= REST_SPEED_MPS else FALL_KINDS[2]
+        return FALL_KINDS[4]
+    if before[-1]["would_hold"] is False:
+        return FALL_KINDS[1]
+    return FALL_KINDS[2] if abs(before[-1]["speed_mps"]) >= REST_SPEED_MPS else FALL_KINDS[3]
 
 
 def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, period_s: float) -> dict:
@@ -303,7 +358,7 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
     cycles = np.array([c[:4] for c in trace.cycles], dtype=float).reshape(-1, 4)
     mode_at = {c[0]: c[4] for c in trace.cycles}
     driving, with_duty = _driving(truth, end_bridge)
-    cuts = _cuts(truth, driving, trace.last_bridge, mode_at)
+    cuts = _cuts(truth, driving, trace.last_bridge, (trace.loop_samples or len(truth)) - 1, mode_at, trace.holds)
     driven = with_duty[1:]   # on the ground and driven: a nonzero duty over the period after a fallen sample
     fault_start = (None if task.fault == NO_FAULT
                    else min(spec.t_start for spec in parse_faults(task.fault)))
@@ -322,7 +377,8 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
         "fell_at_s": float(t[np.argmax(fallen)]) if fallen.any() else None,
         "fall_kind": _fall_kind(truth, int(np.argmax(fallen)), cuts) if fallen.any() else None,
         "driven_on_ground_s": float(np.count_nonzero(fallen & driven) * period_s),
-        "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if not c["fallen"]), default=0.0),
+        "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if not c["fallen"] and c["would_hold"] is not False),
+                                 default=0.0),
         "cuts": cuts[:EVENTS_LISTED],
         "cut_count": len(cuts),
         "final_mode": summary["final_mode"],
@@ -357,10 +413,17 @@ def ride_once(task: SweepTask) -> dict:
     faults = () if task.fault == NO_FAULT else task.fault
     with open_hal("sim", rate_hz=config.rate_hz, paced=False, rider=task.rider, scenario=task.scenario,
                   seed=task.seed, faults=faults) as hal:
-        trace = RideTrace(hal.vehicle.drive)
-        hal.vehicle.on_sample = trace.truth
+        vehicle = hal.vehicle
+        trace = RideTrace(vehicle, pipeline)
+        vehicle.on_sample = trace.truth
         summary = RideLoop(hal, pipeline, trace).run(task.duration_s)   # ends with the loop's safe stop
-        row = measure(task, trace, summary, hal.vehicle.drive.mode, hal.vehicle.period_ns * 1e-9)
+        trace.loop_samples = len(trace.truths)
+        if summary["final_mode"] == Mode.FALLEN.name:   # the tail: see the ground contact
+            for _ in range(int(round(TAIL_S * vehicle.rate_hz))):
+                if vehicle.plant.fallen:
+                    break
+                vehicle.next_sample()
+        row = measure(task, trace, summary, vehicle.drive.mode, vehicle.period_ns * 1e-9)
     row["wall_s"] = time.perf_counter() - started
     return row
 
@@ -409,9 +472,11 @@ _METRICS = {
                   "or motors off since a cut at speed or at rest (|v| < 0.1 m/s), or never driven"},
     "driven_on_ground_s": _num("time the bridges drove with a nonzero duty, no brake, after ground contact [s]"),
     "max_cut_speed_mps": _num("largest |true speed| at a motor cut (bridges from driving to brake or off) on "
-                              "a vehicle that had not fallen [m/s]; 0 if none"),
+                              "a vehicle that had not fallen and was not falling anyway (its twin left driving "
+                              "did not fall) [m/s]; 0 if none"),
     "cuts": {"type": "array", "description": "the first motor cuts: t_s [s], speed_mps [m/s], fallen, cause (the "
-                                             "supervisor's mode, loop, or ride end)"},
+                                             "supervisor's mode, loop, or ride end), would_hold (the twin left "
+                                             "driving stayed up for 1.5 s; null: not asked)"},
     "cut_count": {"type": "integer", "description": "motor cuts in the ride [1]"},
     "final_mode": {"type": "string", "description": "the supervisor's mode at the end"},
     "faults": {"type": "array", "items": {"type": "string"},

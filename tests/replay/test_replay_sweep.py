@@ -10,10 +10,13 @@ from dask.distributed import LocalCluster
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.model import rider_of
+from htv_hw.hal import open_hal
 from htv_hw.sim.drive import BridgeMode
 from htv_hw.sim.plant import PlantParams
 from htv_hw.sim.vehicle import SampleTruth
 from replay import sweep
+from replay.pipeline import ride_pipeline
+from replay.ride import RideLoop
 
 #: the per-ride fields issue 9 names, exactly
 ISSUE_FIELDS = ("rider_kg", "height_m", "scenario", "fault", "seed", "controller", "fell", "fell_at_s",
@@ -70,13 +73,16 @@ def test_an_800_newton_push_topples_it_after_the_push(result):
     for ride in _rides(result, PUSH):
         assert ride["fell"] and 3.0 < ride["fell_at_s"] < 4.0
         assert ride["max_abs_true_pitch_deg"] == pytest.approx(CONTACT_DEG)   # it lies on its footplate
-        assert ride["final_mode"] == "FALLEN" and ride["fall_kind"] == "driven"   # the motors were on
-        assert ride["fault_start_s"] == 3.0
-        assert ride["max_cut_speed_mps"] == 0.0        # the only cut came after the fall
-        assert all(c["fallen"] for c in ride["cuts"])
+        assert ride["final_mode"] == "FALLEN" and ride["fault_start_s"] == 3.0
+        cut = ride["cuts"][-1]
+        if ride["fall_kind"] == "cut while falling":   # cut before the contact: its twin left driving fell too
+            assert not cut["fallen"] and cut["would_hold"] is False and cut["t_s"] < ride["fell_at_s"]
+        else:                                          # cut on the ground
+            assert ride["fall_kind"] == "driven" and cut["fallen"]
+        assert ride["max_cut_speed_mps"] == 0.0        # no cut dropped an upright rider
     totals = result["totals"]
     assert totals["falls"] == 2 and totals["by_fault"][PUSH]["falls"] == 2
-    assert totals["falls_by_kind"] == {"driven": 2}
+    assert sum(totals["falls_by_kind"].values()) == 2
     assert totals["by_fault"]["none"]["falls"] == 0
 
 
@@ -97,26 +103,30 @@ def test_a_cut_is_timed_at_the_sample_after_which_the_bridges_stopped_driving():
     truths = [_truth(k, speed=1.0 - 0.1 * k, bridge=BridgeMode.DRIVE if k < 3 else BridgeMode.BRAKE)
               for k in range(6)]
     array = np.array(truths, dtype=float)
-    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, {15_000_000: 6})
+    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, 5,
+                       {15_000_000: 6}, {})
     assert cuts == [{"t_s": pytest.approx(0.015), "speed_mps": pytest.approx(0.8), "fallen": False,
-                     "cause": "FALLEN"}]
+                     "cause": "FALLEN", "would_hold": None}]
     # still driving at the end: the loop's safe stop is the cut, at the last sample
     driving = [_truth(k, speed=1.2) for k in range(4)]
     array = np.array(driving, dtype=float)
-    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.DRIVE, {})
+    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.DRIVE, 3, {}, {})
     assert [(c["t_s"], c["speed_mps"], c["cause"]) for c in cuts] == [(pytest.approx(0.02), 1.2, "ride end")]
 
 
 def test_a_fall_is_told_by_the_bridges_at_the_contact_and_the_last_cut_before_it():
-    def kind(bridges, speeds):
+    def kind(bridges, speeds, holds=None):
         truths = [_truth(k, speed=v, bridge=b, fallen=k == len(bridges) - 1)
                   for k, (b, v) in enumerate(zip(bridges, speeds))]
         array = np.array(truths, dtype=float)
-        cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, {})
+        cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, 2, {},
+                           {truths[0].t_ns: holds} if holds is not None else {})
         return sweep._fall_kind(array, len(truths) - 1, cuts)
     drive, brake, coast = BridgeMode.DRIVE, BridgeMode.BRAKE, BridgeMode.COAST
     assert kind([drive, drive, drive], [1.0, 1.0, 0.0]) == "driven"
     assert kind([drive, brake, brake], [1.3, 1.3, 0.0]) == "motors off at speed"
+    assert kind([drive, brake, brake], [1.3, 1.3, 0.0], holds=True) == "motors off at speed"
+    assert kind([drive, brake, brake], [1.3, 1.3, 0.0], holds=False) == "cut while falling"
     assert kind([drive, coast, coast], [0.05, 0.05, 0.0]) == "motors off at rest"
     assert kind([brake, brake, brake], [0.0, 0.0, 0.0]) == "never driven"
 
@@ -126,19 +136,35 @@ def test_the_measures_of_a_made_up_ride_that_falls_and_is_driven_on_the_ground()
     drive, brake = BridgeMode.DRIVE, BridgeMode.BRAKE
     truths = [_truth(k, speed=0.0 if k >= 4 else 1.0, pitch=min(0.1 * k, 0.35), fallen=k >= 4,
                      bridge=drive if k <= 7 else brake) for k in range(10)]
-    trace = sweep.RideTrace(drive=None, truths=truths, cycles=[(t.t_ns, t.pitch + 0.01, 2.0, 1.0, 6) for t in truths])
+    trace = sweep.RideTrace(vehicle=None, truths=truths, cycles=[(t.t_ns, t.pitch + 0.01, 2.0, 1.0, 6) for t in truths])
     task = sweep.SweepTask(rider_of(80, 1.8), "stand", "chassis:push=900@0.01", 0, "default", 0.05)
     row = sweep.measure(task, trace, {"final_mode": "FALLEN", "faults": [], "cycles": 10, "overruns": 0},
                         int(BridgeMode.BRAKE), 0.005)
     assert row["fell"] and row["fell_at_s"] == pytest.approx(0.025) and row["fall_kind"] == "driven"
     assert row["driven_on_ground_s"] == pytest.approx(3 * 0.005)   # after samples 4, 5, 6 the duty drove
-    assert row["cuts"] == [{"t_s": pytest.approx(0.04), "speed_mps": 0.0, "fallen": True, "cause": "FALLEN"}]
+    assert row["cuts"] == [{"t_s": pytest.approx(0.04), "speed_mps": 0.0, "fallen": True, "cause": "FALLEN",
+                            "would_hold": None}]
     assert row["max_cut_speed_mps"] == 0.0
     assert row["max_abs_true_pitch_deg"] == pytest.approx(math.degrees(0.35))
     assert row["true_pitch_iae"] == pytest.approx(0.005 * sum(min(0.1 * k, 0.35) for k in range(10)))
     assert row["est_rms_error_deg"] == pytest.approx(math.degrees(0.01))
     assert row["effort"] == pytest.approx(10 * 0.005 * (2.0 ** 2 + 1.0 ** 2))
     assert row["time_to_rest_s"] is None            # 0.5 s at rest never fits in a 0.05 s ride
+
+
+@pytest.mark.parametrize("fault, holds", [((), True), ("chassis:push=900@2", False)])
+def test_a_twin_left_driving_tells_a_vehicle_falling_anyway_from_an_upright_one(fault, holds):
+    pipeline = ride_pipeline(ControllerConfig())
+    with open_hal("sim", rate_hz=200.0, paced=False, rider=rider_of(85, 1.75), scenario="stand",
+                        faults=fault) as hal:
+        trace = sweep.RideTrace(hal.vehicle)
+        RideLoop(hal, pipeline, trace).run(2.0)           # armed, balancing; the push comes now
+    vehicle = hal.vehicle
+    before = trace.last_state
+    out = pipeline.output(before, vehicle.next_sample())
+    t, pitch = vehicle.t, vehicle.plant.pitch
+    assert sweep.would_hold(vehicle, pipeline, before, out) is holds
+    assert (vehicle.t, vehicle.plant.pitch) == (t, pitch)      # the vehicle itself has not moved
 
 
 def test_rest_is_the_first_moment_from_the_fault_on_that_stays_slow_for_half_a_second():

@@ -1,6 +1,7 @@
 """`htv ride --out`: the recorded ride, its schemas, Ctrl-C, and the bad inputs before arming."""
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -55,8 +56,9 @@ def test_a_simulated_ride_log_carries_the_truth_and_still_replays_exactly(tmp_pa
     assert [t for t, _ in truth] == [period_ns * k for k in range(1, len(truth) + 1)]  # every simulated sample
     samples = [m["t_ns"] for _, m in log.messages(logformat.TOPIC_SAMPLE)]
     assert len(samples) < len(truth) and set(samples) <= {t for t, _ in truth}    # dropped frames have truth too
-    fallen = [m["t"] for _, m in truth if m["fallen"]]
-    assert fallen and fallen[0] > 6.0
+    pitch_before = max(abs(m["pitch"]) for _, m in truth if m["t"] < 6.0)
+    pitch_after = max(abs(m["pitch"]) for _, m in truth if m["t"] >= 6.0)
+    assert pitch_before < math.radians(5.0) < math.radians(10.0) < pitch_after   # the push tips it over
     assert any(m["bridge"] == 0 and m["duty_left"] != 0.0 for _, m in truth)      # it drove before
     check = htv("replay", str(path), "--check", "--json")
     assert check.returncode == 0, check.stdout + check.stderr
