@@ -32,7 +32,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -222,7 +222,8 @@ class RideTrace:
     (:meth:`truth`, the vehicle's ``on_sample``) and, standing in for the ride loop's
     recorder, every cycle and event.  ``vehicle`` is read after each cycle's command is
     written; with a ``pipeline``, every cycle that cuts the motors of a vehicle still off
-    the ground asks :func:`would_hold` (kept in ``holds`` by the cycle's sample time)."""
+    the ground asks :func:`would_hold` (kept in ``holds`` by the cycle's sample time; the
+    first :data:`EVENTS_LISTED` cuts)."""
 
     vehicle: SimVehicle | None
     pipeline: Pipeline | None = None
@@ -253,7 +254,7 @@ class RideTrace:
             self.first_state = state
         bridge = self.vehicle.drive.mode
         if (self.pipeline is not None and self.last_bridge == _DRIVE and bridge != _DRIVE
-                and not self.vehicle.plant.fallen):
+                and not self.vehicle.plant.fallen and len(self.holds) < EVENTS_LISTED):
             self.holds[sample.t_ns] = would_hold(self.vehicle, self.pipeline, self.last_state, out)
         self.last_state, self.last_out = state, out
         self.last_bridge = bridge
@@ -332,6 +333,16 @@ def _cuts(truth: np.ndarray, driving: np.ndarray, last_bridge: int, loop_last: i
 FALL_KINDS = ("driven", "cut while falling", "motors off at speed", "motors off at rest", "never driven")
 
 
+def _upright(cut: dict) -> bool:
+    """A cut of a vehicle neither fallen nor falling anyway (its twin did not fall)."""
+    return not cut["fallen"] and cut["would_hold"] is not False
+
+
+def _dropped(cut: dict) -> bool:
+    """A cut faster than :data:`CUT_SPEED_MPS` of an upright vehicle (:func:`_upright`)."""
+    return _upright(cut) and abs(cut["speed_mps"]) > CUT_SPEED_MPS
+
+
 def _fall_kind(truth: np.ndarray, k: int, cuts: list[dict]) -> str:
     """How the vehicle came to fall at sample ``k``: the bridges drove over the period
     that ended there (``driven``); else by the last cut before it: on a vehicle falling
@@ -377,8 +388,7 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
         "fell_at_s": float(t[np.argmax(fallen)]) if fallen.any() else None,
         "fall_kind": _fall_kind(truth, int(np.argmax(fallen)), cuts) if fallen.any() else None,
         "driven_on_ground_s": float(np.count_nonzero(fallen & driven) * period_s),
-        "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if not c["fallen"] and c["would_hold"] is not False),
-                                 default=0.0),
+        "max_cut_speed_mps": max((abs(c["speed_mps"]) for c in cuts if _upright(c)), default=0.0),
         "cuts": cuts[:EVENTS_LISTED],
         "cut_count": len(cuts),
         "final_mode": summary["final_mode"],
@@ -505,7 +515,8 @@ _METRICS = {
     "simulated_s": _num("simulated time of the last sample [s]"),
     "wall_s": _num("wall time of the ride [s]"),
 }
-_COUNTS = {"type": "object", "required": ["rides", "falls", "driven_on_ground", "cuts_at_speed", "max_cut_speed_mps",
+_COUNTS = {"type": "object", "required": ["rides", "falls", "driven_on_ground", "cuts_at_speed",
+                                           "cuts_at_speed_by_cause", "max_cut_speed_mps",
                                            "never_at_rest", "max_time_to_rest_s", "max_abs_pitch_at_rest_deg"]}
 #: the JSON Schema of ``htv sweep --json`` (draft 2020-12)
 RESULT_SCHEMA = {
@@ -546,6 +557,7 @@ def _fault_totals(rows: list[dict]) -> dict:
         "falls_by_kind": {kind: n for kind in FALL_KINDS if (n := sum(r["fall_kind"] == kind for r in rows))},
         "driven_on_ground": sum(r["driven_on_ground_s"] > 0 for r in rows),
         "cuts_at_speed": sum(r["max_cut_speed_mps"] > CUT_SPEED_MPS for r in rows),
+        "cuts_at_speed_by_cause": dict(Counter(c["cause"] for r in rows for c in r["cuts"] if _dropped(c))),
         "max_cut_speed_mps": _max(r["max_cut_speed_mps"] for r in rows) or 0.0,
         "never_at_rest": sum(r["fault"] != NO_FAULT and r["time_to_rest_s"] is None for r in rows),
         "max_time_to_rest_s": _max(r["time_to_rest_s"] for r in rows),

@@ -31,7 +31,8 @@ def _cell(x, digits: int = 3) -> str:
 
 
 def kinds_text(by_kind: dict) -> str:
-    """``falls_by_kind`` as "driven 2, motors off at rest 1" ("-" for none)."""
+    """A count per kind (``falls_by_kind``, ``cuts_at_speed_by_cause``) as "driven 2,
+    motors off at rest 1" ("-" for none)."""
     return ", ".join(f"{kind} {n}" for kind, n in by_kind.items()) or "-"
 
 
@@ -51,10 +52,11 @@ def markdown(result: dict) -> str:
     counts = ["rides", "falls", "driven_on_ground", "cuts_at_speed", "max_cut_speed_mps", "never_at_rest",
               "max_time_to_rest_s", "max_abs_pitch_at_rest_deg"]
     header = ["rides", "falls", "driven on ground", "cuts at speed", "max cut speed [m/s]", "never at rest",
-              "max time to rest [s]", "max abs pitch at rest [deg]", "falls by kind"]
+              "max time to rest [s]", "max abs pitch at rest [deg]", "falls by kind", "cuts at speed by cause"]
     for title, groups in (("fault", t["by_fault"]), ("controller", t["by_controller"])):
         lines += ["", f"## Per {title}", ""]
-        lines += _table([title, *header], [[name] + [c[k] for k in counts] + [kinds_text(c["falls_by_kind"])]
+        lines += _table([title, *header], [[name] + [c[k] for k in counts]
+                                           + [kinds_text(c["falls_by_kind"]), kinds_text(c["cuts_at_speed_by_cause"])]
                                            for name, c in groups.items()])
     lines += ["", "## Rider-to-rider spread of the true-pitch IAE (no fault)", ""]
     lines += _table(["controller/scenario/height", "(max - min)/mean"], [[k, v] for k, v in t["spread"].items()])

@@ -78,7 +78,8 @@ def print_totals(t: dict) -> None:
     print(f"{t['rides']} rides ({t['errors']} errors) in {t['wall_s']:.1f} s: {t['falls']} falls, "
           f"{t['driven_on_ground']} driven on the ground, {t['cuts_at_speed']} cuts above "
           f"{t['cut_speed_threshold_mps']:g} m/s on an upright vehicle; "
-          f"falls: {sweep_report.kinds_text(t['falls_by_kind'])}")
+          f"falls: {sweep_report.kinds_text(t['falls_by_kind'])}; cuts at speed: "
+          f"{sweep_report.kinds_text(t['cuts_at_speed_by_cause'])}")
     print(f"{'fault':32} {'rides':>5} {'falls':>5} {'ground':>6} {'cuts':>5} {'max cut':>8} {'to rest':>8} "
           f"{'|pitch| at rest':>15}")
     for fault, c in t["by_fault"].items():

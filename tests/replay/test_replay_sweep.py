@@ -83,6 +83,7 @@ def test_an_800_newton_push_topples_it_after_the_push(result):
     totals = result["totals"]
     assert totals["falls"] == 2 and totals["by_fault"][PUSH]["falls"] == 2
     assert sum(totals["falls_by_kind"].values()) == 2
+    assert totals["cuts_at_speed"] == 0 and totals["cuts_at_speed_by_cause"] == {}
     assert totals["by_fault"]["none"]["falls"] == 0
 
 
