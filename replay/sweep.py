@@ -78,6 +78,8 @@ EVENTS_LISTED = 20
 HOLD_CHECK_S = 1.5
 #: after the loop stopped at a declared fall, the physics runs on this long at most [s]
 TAIL_S = 1.0
+#: the most values one range may give (a typo must not plan a billion rides)
+MAX_RANGE = 10_000
 #: the progress bar's description and unit
 SWEEP_BAR = ("sweep", "ride")
 _DRIVE = int(BridgeMode.DRIVE)
@@ -108,6 +110,8 @@ def parse_values(texts, kind=float, what: str = "value") -> list:
             if not (step > 0 and stop >= start and all(map(math.isfinite, (start, stop, step)))):
                 raise ConfigError(f"bad {what} range {item!r}: needs STOP >= START and STEP > 0")
             count = int(math.floor((stop - start) / step + 1e-9)) + 1
+            if count > MAX_RANGE:
+                raise ConfigError(f"{what} range {item!r} has {count} values: at most {MAX_RANGE}")
             values += [kind(round(start + i * step, 9)) for i in range(count)]
     return values
 

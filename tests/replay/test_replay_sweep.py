@@ -187,7 +187,7 @@ def test_ranges_are_inclusive_and_lists_and_repeats_add_up():
 
 
 @pytest.mark.parametrize("text, words", [("a:b", "bad seed"), ("5:1", "STOP >= START"), ("1:2:0", "STEP > 0"),
-                                         ("1:2:3:4", "START:STOP[:STEP]")])
+                                         ("1:2:3:4", "START:STOP[:STEP]"), ("0:1000000", "at most")])
 def test_a_bad_range_is_one_config_error(text, words):
     with pytest.raises(ConfigError, match=words.replace("[", r"\[").replace("]", r"\]")):
         sweep.parse_values([text], int, "seed")
