@@ -249,9 +249,10 @@ class RideTrace:
         """Keep one sample's truth."""
         self.truths.append(sample_truth)
 
-    def record_cycle(self, t_ns, sample, out, timing, state, samples_missed=0, *later) -> None:
+    def record_cycle(self, t_ns, sample, out, timing, state, samples_missed=0, *later, **later_named) -> None:
         """The ride loop's per-cycle call (:meth:`replay.recorder.Recorder.record_cycle`;
-        ``later``: arguments a newer loop may add, not measured)."""
+        ``later``, ``later_named``: the loop's further inputs a newer loop may log, not
+        measured here)."""
         c = out.cycle
         self.cycles.append((sample.t_ns, c.theta, c.c_theta, c.c_delta, int(out.decision.mode)))
         if self.first_state is None:
@@ -263,11 +264,12 @@ class RideTrace:
         self.last_state, self.last_out = state, out
         self.last_bridge = bridge
 
-    def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
+    def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0,
+                     **later_named) -> None:
         """The ride loop's event call."""
         self.events.append((t_ns, level, name, message))
 
-    def record_supervisor(self, t_ns: int, mode: str, reason: str, flags: int) -> None:
+    def record_supervisor(self, t_ns: int, mode: str, reason: str, flags: int, *later, **later_named) -> None:
         """The ride loop's mode-change call: the modes are taken per cycle instead."""
 
 
