@@ -338,7 +338,9 @@ class TiltGyroKalman:
         theta = theta + k_t * nu
         bias = bias + k_b * nu
         tilt_rate, _ = self.tilt_rate.step(state.tilt_rate, theta_tilt)
-        new = TiltGyroState(theta, bias, new_p_tt, new_p_tb, new_p_bb, tilt_rate)
+        # an outlier let through because the gate ran out keeps it open until one passes by itself
+        gated = state.gated if self.gate and nu * nu > self.gate * s else 0
+        new = TiltGyroState(theta, bias, new_p_tt, new_p_tb, new_p_bb, tilt_rate, gated)
         return new, TiltGyroEstimate(theta, omega_gyro - bias, bias, nu, s, nu * nu / s)
 
     def _tilt_only(self, state: TiltGyroState, theta_tilt: float

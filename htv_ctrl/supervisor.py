@@ -209,16 +209,18 @@ class SupervisorDecision(NamedTuple):
 
 class Supervisor:
     """The supervisor of one vehicle at ``rate_hz`` [Hz]; ``wheel_radius`` R [m] turns
-    the wheel speed commands into a speed (:meth:`for_controller` takes both from the
-    controller's configuration)."""
+    the wheel speed commands into a speed; ``nis_gate`` is the estimator's innovation gate
+    (tilt samples above it were refused as outliers and do not count in the NIS test; 0:
+    none) — :meth:`for_controller` takes all three from the controller's configuration."""
 
-    __slots__ = ("config", "rate_hz", "period_s", "wheel_radius", "_arm_cycles", "_fault_cycles",
+    __slots__ = ("config", "nis_gate", "rate_hz", "period_s", "wheel_radius", "_arm_cycles", "_fault_cycles",
                  "_nis_cycles", "_stuck_cycles", "_hold_cycles", "_shutdown_cycles", "_warning_cycles", "_ref_step",
                  "_leak", "_battery_alpha", "_decel_step", "_caps", "_integral_bound", "_fall_cycles",
                  "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked", "_spike_decay")
 
-    def __init__(self, config: SupervisorConfig, rate_hz: float, wheel_radius: float) -> None:
+    def __init__(self, config: SupervisorConfig, rate_hz: float, wheel_radius: float, nis_gate: float = 0.0) -> None:
         self.config = config
+        self.nis_gate = nis_gate
         self.rate_hz = float(rate_hz)
         self.period_s = 1.0 / self.rate_hz
         self.wheel_radius = float(wheel_radius)
@@ -254,7 +256,8 @@ class Supervisor:
     @classmethod
     def for_controller(cls, config: ControllerConfig) -> "Supervisor":
         """The supervisor of ``config``: its ``supervisor`` section, rate and wheel radius."""
-        return cls(config.supervisor, config.rate_hz, config.drive.wheel_radius)
+        gate = config.filter.tilt_gate if config.filter.kind == "kalman" else 0.0
+        return cls(config.supervisor, config.rate_hz, config.drive.wheel_radius, gate)
 
     def initial_state(self) -> SupervisorState:
         """Disarmed, no faults, nothing measured yet."""
@@ -308,7 +311,8 @@ class Supervisor:
         if self._nis_alpha == 1.0:
             nis_mean = nis
         else:
-            nis_mean = state.nis_mean + self._nis_alpha * (nis - state.nis_mean) if nis == nis else state.nis_mean
+            counted = nis == nis and not (self.nis_gate and nis > self.nis_gate)   # refused outliers do not count
+            nis_mean = state.nis_mean + self._nis_alpha * (nis - state.nis_mean) if counted else state.nis_mean
         nis_high = (min(state.nis_high + 1, self._nis_cycles)
                     if nis_mean > c.nis_threshold and abs(omega) < c.nis_rate_max else 0)
         battery_v = state.battery_v
@@ -498,8 +502,10 @@ class Supervisor:
                                if status & _STATUS_FALLBACK_DONE else "the microcontroller ended its fallback")
         else:
             omega = inputs.cycle.omega
+            # from the device's fallback only once it hears the host again (its watchdog clear)
             ready = (estimate_ok and abs(theta) < c.arm_pitch and abs(omega) < c.arm_rate
-                     and not faults & _NO_ARMING and samples_missed == 0 and late == 0 and not stop)
+                     and not faults & _NO_ARMING and samples_missed == 0 and late == 0 and not stop
+                     and not (mode == _FALLBACK and status & _STATUS_WATCHDOG))
             if mode == _ARMING:
                 if not ready:
                     return _DISARMED, self._not_ready_reason(estimate_ok, theta, omega, faults)
@@ -561,6 +567,7 @@ class Supervisor:
 
 _STATUS_BROWNOUT, _STATUS_FALLBACK, _STATUS_FALLBACK_DONE = (int(Status.BROWNOUT), int(Status.FALLBACK),
                                                          int(Status.FALLBACK_DONE))
+_STATUS_WATCHDOG = int(Status.WATCHDOG_TRIPPED)
 _STOP_REASONS = {int(StopRequest.RIDE_END): "ride time over: stopping", int(StopRequest.OPERATOR): "operator stop: stopping"}
 
 #: (level when set, level when cleared, what the bit means) of each device status bit; ARMED and

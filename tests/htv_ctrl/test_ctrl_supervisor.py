@@ -230,7 +230,11 @@ def test_device_status_changes_are_events_and_its_fallback_is_not_fought():
     fallback = armed | int(Status.WATCHDOG_TRIPPED | Status.FALLBACK)
     run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback))
     assert d.mode == Mode.DEVICE_FALLBACK and not d.engaged and not d.brake      # hands off, no brake
-    for _ in range(cycles(SUP.arm_s) + 2):                                       # upright and still: take over
+    for _ in range(cycles(SUP.arm_s) * 2):                                       # the device does not hear us
+        run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback))
+    assert d.mode == Mode.DEVICE_FALLBACK
+    fallback &= ~int(Status.WATCHDOG_TRIPPED)                                    # it does again: take over
+    for _ in range(cycles(SUP.arm_s) + 2):
         run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback))
     assert d.mode == Mode.RUNNING
     run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=fallback | int(Status.BROWNOUT)))

@@ -23,8 +23,8 @@ def logs(tmp_path_factory):
     d = tmp_path_factory.mktemp("replay")
     return {"kalman85": (d / "k85.mcap", ride(d / "k85.mcap", "--fast")),
             "kalman60": (d / "k60.mcap", ride(d / "k60.mcap", "--fast", "--rider", "60")),
-            # the first-order filters fall on the sim (exit status 1): the fall is replayed too
-            "lpf": (d / "lpf.mcap", ride(d / "lpf.mcap", "--fast", "--filter", "lpf", status=1))}
+            # the paper's first-order filters (they ride once the acceleration compensation is bounded)
+            "lpf": (d / "lpf.mcap", ride(d / "lpf.mcap", "--fast", "--filter", "lpf"))}
 
 
 @pytest.mark.parametrize("name", ["kalman85", "kalman60", "lpf"])
@@ -34,8 +34,6 @@ def test_check_passes_on_recorded_sim_rides(logs, name):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert f"{summary['cycles']} cycles compared" in proc.stdout
     assert "0 mismatches, largest difference 0" in proc.stdout
-    if name == "lpf":
-        assert summary["final_mode"] == "FALLEN" and summary["cycles"] < 1000
 
 
 def test_check_json_prints_one_object(logs):
