@@ -27,11 +27,25 @@ bias        gyro                          bias step [rad/s] (required)
 weak        motor_left, motor_right       motor constant factor in (0, 1] (required)
 drop        frames                        probability per frame (required)
 corrupt     frames                        probability per frame (required)
+duplicate   frames                        none: the first frame at or after START is sent
+                                          twice (the second copy right after the first)
+stall       frames                        duration S [s] (required): no frames from START
+                                          for S, then the held frames arrive in one burst
+                                          (a stalled USB-serial adapter)
+silent      host                          duration S [s] (required): from START for S the
+                                          host's commands and arm requests do not reach
+                                          the microcontroller (its samples still reach
+                                          the host)
 ==========  ============================  ==================================================
 
+``stall`` and ``silent`` take their duration as the magnitude (``host:silent=2@8``:
+from 8 s to 10 s), not as an end time.
+
 Frame faults are for the transport: the vehicle only marks the sample it returns
-(:attr:`FaultSet.frame_fault` is None, ``"drop"`` or ``"corrupt"``); SimHal drops it or
-counts it bad, the serial emulator corrupts its bytes.  Random faults draw from the
+(:attr:`FaultSet.frame_fault` is None, ``"drop"``, ``"corrupt"``, ``"duplicate"`` or
+``"stall"``); SimHal drops it, counts it bad, returns it twice or holds it; the device
+emulator does the same with its bytes.  ``host:silent`` is for the microcontroller side
+(:meth:`FaultSet.host_silent`): SimHal and the emulator discard the host's messages.  Random faults draw from the
 Generator given to :class:`FaultSet`, in blocks.
 """
 
@@ -51,6 +65,7 @@ from htv_hw.sim.draws import BlockDraws
 SENSORS = ("gyro", "tilt", "pot", "battery")
 MOTORS = ("motor_left", "motor_right")
 FRAMES = "frames"
+HOST = "host"
 
 #: kind → (targets, default magnitude or None, magnitude required)
 KINDS: dict[str, tuple[tuple[str, ...], float | None, bool]] = {
@@ -62,8 +77,12 @@ KINDS: dict[str, tuple[tuple[str, ...], float | None, bool]] = {
     "weak": (MOTORS, None, True),
     "drop": ((FRAMES,), None, True),
     "corrupt": ((FRAMES,), None, True),
+    "duplicate": ((FRAMES,), None, False),
+    "stall": ((FRAMES,), None, True),
+    "silent": ((HOST,), None, True),
 }
 _PROBABILITY_KINDS = ("dropout", "spikes", "drop", "corrupt")
+_DURATION_KINDS = ("stall", "silent")   # magnitude = duration [s]; the end follows from it
 
 _SYNTAX = "expected TARGET:KIND[=MAGNITUDE]@START[-END], e.g. gyro:bias=0.05@5"
 _PATTERN = re.compile(r"^(?P<target>[a-z_]+):(?P<kind>[a-z]+)(?:=(?P<magnitude>[^@]+))?"
@@ -107,6 +126,18 @@ class FaultSpec:
             raise ConfigError(f"fault {self.target}:weak factor must be in (0, 1], got {m}")
         if self.kind == "disconnect" and m not in (None, 0.0, 1.0):
             raise ConfigError(f"fault {self.target}:disconnect rail must be 0 (low) or 1 (high), got {m}")
+        if self.kind in _DURATION_KINDS:
+            self._set_end_from_duration()
+
+    def _set_end_from_duration(self) -> None:
+        """``stall`` and ``silent``: the magnitude is the duration [s]; the end follows."""
+        if not self.magnitude > 0:
+            raise ConfigError(f"fault {self.target}:{self.kind} duration must be > 0 s, got {self.magnitude}")
+        end = self.t_start + self.magnitude
+        if self.t_end is not None and self.t_end != end:
+            raise ConfigError(f"fault {self.target}:{self.kind} takes its duration as the magnitude "
+                              f"({self.target}:{self.kind}=SECONDS@START), not an end time")
+        object.__setattr__(self, "t_end", end)
 
     def active(self, t: float) -> bool:
         """True at time ``t`` [s] when the fault acts (start inclusive, end exclusive)."""
@@ -114,7 +145,7 @@ class FaultSpec:
 
     def __str__(self) -> str:
         magnitude = "" if self.magnitude is None else f"={self.magnitude:g}"
-        end = "" if self.t_end is None else f"-{self.t_end:g}"
+        end = "" if self.t_end is None or self.kind in _DURATION_KINDS else f"-{self.t_end:g}"
         return f"{self.target}:{self.kind}{magnitude}@{self.t_start:g}{end}"
 
 
@@ -146,7 +177,7 @@ class FaultSet:
     voltage uses its volts → code); random faults draw from ``rng``."""
 
     __slots__ = ("specs", "full_scale", "frame_fault", "_volts_to_code", "_uniform", "_stuck",
-                 "_sensor", "_motor", "_bias", "_frames")
+                 "_sensor", "_motor", "_bias", "_frames", "_stalls", "_duplicates", "_silences")
 
     def __init__(self, specs: Iterable[FaultSpec], adc: AdcParams, rng: np.random.Generator) -> None:
         self.specs = tuple(specs)
@@ -158,7 +189,10 @@ class FaultSet:
         self._sensor = [(i, s) for i, s in enumerate(self.specs) if s.target in SENSORS]
         self._motor = [s for s in self.specs if s.target in MOTORS]
         self._bias = [s for s in self.specs if s.kind == "bias"]
-        self._frames = [s for s in self.specs if s.target == FRAMES]
+        self._frames = [s for s in self.specs if s.kind in ("drop", "corrupt")]
+        self._stalls = [s for s in self.specs if s.kind == "stall"]
+        self._duplicates = [s for s in self.specs if s.kind == "duplicate"]  # removed once sent
+        self._silences = [s for s in self.specs if s.kind == "silent"]
 
     def motor_factors(self, t: float) -> tuple[float, float]:
         """(left, right) motor-constant factors [1] at ``t`` [s]."""
@@ -203,8 +237,21 @@ class FaultSet:
                     out[channel] = int(code * (self.full_scale + 1))
         return out[0], out[1], out[2], out[3]
 
+    def host_silent(self, t: float) -> bool:
+        """True at ``t`` [s] while a ``host:silent`` fault keeps the host's messages from
+        the microcontroller."""
+        return any(spec.active(t) for spec in self._silences)
+
     def _frame_fault(self, t: float) -> str | None:
+        fault = None
         for spec in self._frames:
             if spec.active(t) and self._uniform.draw() < spec.magnitude:
-                return spec.kind
-        return None
+                fault = spec.kind
+                break
+        if any(spec.active(t) for spec in self._stalls):
+            return "stall"
+        for spec in self._duplicates:
+            if spec.active(t):
+                self._duplicates.remove(spec)
+                return "duplicate"
+        return fault
