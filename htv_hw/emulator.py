@@ -4,9 +4,11 @@
 microcontroller at the far end of a real transport (a pty for serial, an emulated slcan
 adapter for CAN).  Every sample period it takes the next :class:`~htv_hw.hal.Sample`
 from the vehicle and sends it; it applies the host's commands, and enforces the command
-watchdog: when no command or heartbeat has arrived for ``watchdog_s`` the duties are
-forced to zero and :attr:`~htv_hw.hal.Status.WATCHDOG_TRIPPED` is set in the status
-bits, so a dead host cannot leave the motors driven.
+watchdog: when no command or heartbeat has arrived for ``watchdog_s``
+:attr:`~htv_hw.hal.Status.WATCHDOG_TRIPPED` is set in the status bits and, with a
+fallback law, the microcontroller keeps an armed vehicle upright on its own, brings it to
+rest and only then cuts the motors (:mod:`htv_hw.mcu`); without one the duties are
+forced to zero with brake, so a dead host cannot leave the motors driven.
 """
 
 from __future__ import annotations
@@ -15,8 +17,10 @@ import time
 from abc import ABC, abstractmethod
 from typing import Protocol
 
-from htv_hw.hal import PwmCommand, Sample, Status
-from htv_hw.transport.messages import ArmRequest, Heartbeat, HostMessage
+from htv_hw.fallback import FallbackParams
+from htv_hw.hal import PwmCommand, Sample
+from htv_hw.mcu import Microcontroller
+from htv_hw.transport.messages import HostMessage
 
 
 class Vehicle(Protocol):
@@ -54,78 +58,79 @@ class DeviceLink(ABC):
 class McuEmulator:
     """Serve ``vehicle`` over ``link`` at the vehicle's sample rate.
 
-    ``watchdog_s``: command watchdog time [s].  ``lockstep``: instead of pacing to the
-    wall clock, send sample k+1 as soon as a command answering sample k has arrived (or
-    the watchdog time has passed) — for tests that run faster than real time.
+    ``watchdog_s``: command watchdog time [s] (on the wall clock).  ``lockstep``: instead
+    of pacing to the wall clock, send sample k+1 as soon as a command answering sample k
+    has arrived (or the watchdog time has passed) — for tests that run faster than real
+    time.  ``fallback``: the microcontroller's balance law for a silent host (None: a
+    watchdog trip cuts the motors); it needs a vehicle with ``bridge_sense()``.  The
+    rules are :class:`~htv_hw.mcu.Microcontroller`'s.  A vehicle may also mark frames
+    ``"duplicate"`` (sent twice) or ``"stall"`` (held, then sent in a burst after the
+    first frame that is not), and say ``host_silent`` (the host's messages are dropped).
     """
 
     def __init__(self, vehicle: Vehicle, link: DeviceLink, watchdog_s: float = 0.05,
-                 lockstep: bool = False) -> None:
+                 lockstep: bool = False, fallback: FallbackParams | None = None) -> None:
         self.vehicle = vehicle
         self.link = link
         self.watchdog_s = float(watchdog_s)
         self.lockstep = lockstep
-        self.armed = False
-        self.watchdog_trips = 0
-        self._last_cmd = PwmCommand(0, 0.0, 0.0, False)
-        self._last_rx = time.monotonic()
-        self._tripped = False
+        self.mcu = Microcontroller(self.watchdog_s, fallback, time.monotonic())
+        self._held: list[Sample] = []   # frames of a stall, sent in a burst when it ends
         self._stopping = False
 
-    def _handle(self, msg: HostMessage, now: float) -> bool:
-        """Apply one host message; True if it was a duty command."""
-        self._last_rx = now
-        if isinstance(msg, PwmCommand):
-            self._last_cmd = msg
-            self._tripped = False
-            return True
-        if isinstance(msg, ArmRequest):
-            self.armed = msg.armed
-            if not msg.armed:
-                self._last_cmd = PwmCommand(msg.seq, 0.0, 0.0, False)
-        elif isinstance(msg, Heartbeat):
-            pass
-        return False
+    @property
+    def armed(self) -> bool:
+        """True while the host has the motors."""
+        return self.mcu.armed
+
+    @property
+    def watchdog_trips(self) -> int:
+        """How often the command watchdog has tripped."""
+        return self.mcu.watchdog_trips
 
     def _receive(self, now: float) -> bool:
-        """Handle every host message waiting on the link; True if a duty command came."""
+        """Handle every host message waiting on the link (dropped while the vehicle says
+        ``host_silent``); True if a duty command came."""
         got_cmd = False
+        silent = getattr(self.vehicle, "host_silent", False)
         for msg in self.link.poll():
-            got_cmd |= self._handle(msg, now)
+            if silent:
+                continue
+            self.mcu.receive(msg, now)
+            got_cmd |= isinstance(msg, PwmCommand)
         return got_cmd
 
     def _service(self) -> bool:
         """Read the link, apply commands, enforce the watchdog; True if a command came."""
         now = time.monotonic()
         got_cmd = self._receive(now)
-        if now - self._last_rx > self.watchdog_s:
-            if not self._tripped:
-                self.watchdog_trips += 1
-            self._tripped = True
-        cmd = PwmCommand(self._last_cmd.seq, 0.0, 0.0, True) if self._tripped else self._last_cmd
-        self.vehicle.apply(cmd, self.armed and not self._tripped)
+        self.mcu.tick(now)
+        self.vehicle.apply(*self.mcu.drive())
         return got_cmd
-
-    def _status(self) -> int:
-        status = 0
-        if self.armed and not self._tripped:
-            status |= Status.ARMED
-        if self._tripped:
-            status |= Status.WATCHDOG_TRIPPED
-        return status
 
     def step(self) -> Sample:
         """One sample period: service the link, advance the vehicle, send its sample —
-        or, where the vehicle injects a frame fault (``frame_fault`` "drop" or
-        "corrupt"), drop it or send it damaged."""
+        or, where the vehicle injects a frame fault (``frame_fault`` "drop", "corrupt",
+        "duplicate" or "stall"), drop it, send it damaged, twice, or hold it."""
         self._service()
-        sample = self.vehicle.next_sample()
-        sample = sample._replace(status=sample.status | self._status())
-        fate = getattr(self.vehicle, "frame_fault", None)
+        vehicle = self.vehicle
+        sample = vehicle.next_sample()
+        if self.mcu.fallback is not None:
+            self.mcu.observe(sample, vehicle.bridge_sense())
+        sample = sample._replace(status=sample.status | self.mcu.status())
+        fate = getattr(vehicle, "frame_fault", None)
+        if fate == "stall":
+            self._held.append(sample)
+            return sample
+        for held in self._held:
+            self.link.send_sample(held)
+        self._held.clear()
         if fate == "corrupt":
             self.link.send_corrupted(sample)
         elif fate != "drop":
             self.link.send_sample(sample)
+            if fate == "duplicate":
+                self.link.send_sample(sample)
         return sample
 
     def wait_until_armed(self, timeout_s: float) -> bool:

@@ -22,13 +22,21 @@ from htv_ctrl.errors import ConfigError
 
 
 class Status(enum.IntFlag):
-    """Status bits the microcontroller sends with every sample."""
+    """Status bits the microcontroller sends with every sample (docs/protocol.md says
+    what the host must do with each)."""
 
-    ARMED = 0x01            # the H-bridges are enabled
-    WATCHDOG_TRIPPED = 0x02  # no command for the watchdog time: PWM forced off
+    ARMED = 0x01            # the H-bridges are enabled (by the host, or by the fallback)
+    WATCHDOG_TRIPPED = 0x02  # no host message for the watchdog time (cleared by a COMMAND)
     ADC_OVERRUN = 0x04       # a conversion was missed; counts are the previous ones
     BROWNOUT = 0x08          # supply dipped below the microcontroller's threshold
     BRAKE = 0x10             # the H-bridges are in brake (both low sides on)
+    FALLBACK = 0x20          # the microcontroller balances on its own law; host duties ignored
+    FALLBACK_DONE = 0x40     # the fallback ended: motors cut (zero duty, brake) until ARM
+
+
+#: every defined status bit; the others are reserved and must be 0
+STATUS_MASK = int(Status.ARMED | Status.WATCHDOG_TRIPPED | Status.ADC_OVERRUN | Status.BROWNOUT
+                  | Status.BRAKE | Status.FALLBACK | Status.FALLBACK_DONE)
 
 
 class Sample(NamedTuple):

@@ -3,14 +3,21 @@
 --serial pty opens a pseudo-terminal and speaks the serial protocol there;
 --can slcan emulates an slcan USB-CAN adapter on a pseudo-terminal, which the host opens
 with python-can's slcan interface (can:slcan:/dev/pts/N).  The device path is printed
-alone on the first line of stdout; the device then serves until killed, stopping the
-motors whenever no command arrives for --watchdog-ms.
+alone on the first line of stdout; the device then serves until killed (SIGINT or
+SIGTERM end it cleanly) or --samples are sent.  When no command arrives for
+--watchdog-ms while armed, the microcontroller balances the vehicle on its own law,
+brings it to rest and then cuts the motors (docs/protocol.md; --no-fallback: cut at
+once).  --truth-out FILE writes the simulated vehicle's true final state as JSON on exit.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import signal
 import sys
+from typing import TextIO
 
 from htv_ctrl.errors import ConfigError
 from htv_hw.emulator import McuEmulator
@@ -29,12 +36,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lockstep", action="store_true",
                    help="send the next sample as soon as a command answers the last (tests), not in real time")
     p.add_argument("--samples", type=int, metavar="N", help="stop after N samples (default: serve until killed)")
+    p.add_argument("--fallback", action=argparse.BooleanOptionalAction, default=True,
+                   help="balance on the microcontroller's own law when the host falls silent, stop, then cut "
+                        "(default); --no-fallback cuts the motors when the watchdog trips")
+    p.add_argument("--truth-out", metavar="FILE.json",
+                   help="on exit, write the vehicle's true final state (pitch, speed, fallen, ...) and the "
+                        "microcontroller's status as JSON")
     add_vehicle_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
     if not 1.0 <= args.watchdog_ms <= 10_000.0:
         raise ConfigError(f"--watchdog-ms must be between 1 and 10000, got {args.watchdog_ms}")
+    truth_file = open_truth_file(args.truth_out) if args.truth_out else None
     vehicle = SimVehicle(rate_hz=args.rate, stand_until_armed=True, **vehicle_options(args))
     if args.serial:
         from htv_hw.transport.pty import PtyDeviceLink, open_pty
@@ -47,10 +61,33 @@ def run(args: argparse.Namespace) -> int:
         adapter = SlcanAdapter(bus_bitrate=args.bitrate)
         path, link = adapter.port_name, adapter.device_link()
     print(path, flush=True)
-    emulator = McuEmulator(vehicle, link, watchdog_s=args.watchdog_ms / 1000.0, lockstep=args.lockstep)
+    emulator = McuEmulator(vehicle, link, watchdog_s=args.watchdog_ms / 1000.0, lockstep=args.lockstep,
+                           fallback=vehicle.fallback_params() if args.fallback else None)
+    previous = {sig: signal.signal(sig, lambda *_: emulator.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         emulator.serve(args.samples)
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         link.close()
+        if truth_file is not None:
+            write_truth(truth_file, vehicle, emulator)
     print(f"served {vehicle.state().t:.1f} s, {emulator.watchdog_trips} watchdog trips", file=sys.stderr)
     return 0
+
+
+def open_truth_file(path: str) -> TextIO:
+    """The --truth-out file, opened before serving so a bad path fails at once."""
+    try:
+        return open(path, "w", encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"--truth-out {path}: {err.strerror}") from None
+
+
+def write_truth(file: TextIO, vehicle: SimVehicle, emulator: McuEmulator) -> None:
+    """The vehicle's true final state (SI units, as :class:`~htv_hw.sim.vehicle.TrueState`)
+    with the microcontroller's phase, status bits and watchdog trips, as one JSON object."""
+    mcu = emulator.mcu
+    with file:
+        json.dump({"state": dataclasses.asdict(vehicle.state()), "mcu_phase": mcu.phase.name,
+                   "status": mcu.status(), "watchdog_trips": mcu.watchdog_trips}, file)

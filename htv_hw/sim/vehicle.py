@@ -23,6 +23,7 @@ import numpy as np
 from htv_ctrl.errors import ConfigError, DeviceFault
 from htv_ctrl.model import Chassis, Rider, rider_preset
 from htv_hw.devices import DeviceSet
+from htv_hw.fallback import BridgeSense, FallbackParams, params_for
 from htv_hw.hal import PwmCommand, Sample
 from htv_hw.sim.drive import LEFT, RIGHT, Drive, MotorParams, PackParams
 from htv_hw.sim.faults import FaultSet, FaultSpec, parse_faults
@@ -209,6 +210,28 @@ class SimVehicle:
         """None, ``"drop"`` or ``"corrupt"``: what the transport must do with the sample
         just returned."""
         return self.faults.frame_fault
+
+    @property
+    def host_silent(self) -> bool:
+        """True while a ``host:silent`` fault keeps the host's messages from the
+        microcontroller (at the time of the last sample)."""
+        return self.faults.host_silent(self.t)
+
+    def bridge_sense(self) -> BridgeSense:
+        """What the H-bridge driver measures at the last sample: the armature currents
+        [A] and the bus voltage [V] (the pack's terminal voltage), without noise."""
+        drive = self.drive
+        return BridgeSense(drive.current_left, drive.current_right, drive.battery_voltage)
+
+    def fallback_params(self, **law) -> FallbackParams:
+        """The microcontroller's fallback numbers for this vehicle: its sensors' true
+        calibration, the nominal motor (a weakened motor is a fault the firmware does not
+        know of), the wheel radius; ``law`` overrides the law's defaults."""
+        motor = self.drive.motor
+        k_e = motor.motor_constant * motor.gear_ratio
+        return params_for(self.sensors.devices, self._period_s, self._tilt_height, back_emf=k_e,
+                          torque_constant=k_e * motor.gear_efficiency, resistance=motor.armature_resistance,
+                          current_limit=motor.current_limit, wheel_radius=self.plant.params.vehicle.R, **law)
 
     @property
     def braking(self) -> bool:

@@ -26,7 +26,7 @@ import can
 import cantools
 
 from htv_ctrl.errors import ConfigError, TransportError
-from htv_hw.hal import LinkStats, PwmCommand, Sample
+from htv_hw.hal import LinkStats, PwmCommand, Sample, Status
 from htv_hw.transport.messages import ArmRequest, Heartbeat, HostMessage
 
 #: The DBC shipped in the package.
@@ -50,6 +50,9 @@ SAMPLE_TIME_ID = _SAMPLE_TIME.frame_id
 SAMPLE_IDS = (SAMPLE_ADC_ID, SAMPLE_TIME_ID)
 
 _SEQ_MODULUS = 1 << 16
+#: SAMPLE_TIME's 5-bit Status signal carries Status 0x01-0x10; FALLBACK and
+#: FALLBACK_DONE travel in their own one-bit signals (bits 62, 63: reserved before them)
+_FALLBACK, _FALLBACK_DONE = int(Status.FALLBACK), int(Status.FALLBACK_DONE)
 _NS_PER_US = 1000
 
 
@@ -120,8 +123,10 @@ def encode(message: Sample | HostMessage) -> list[can.Message]:
                                  "Tilt": message.tilt, "Pot": message.pot,
                                  "Battery": 0 if absent else message.battery}),
             _frame(_SAMPLE_TIME, {"Seq": message.seq, "TimestampUs": t_us,
-                                  "Status": message.status,
-                                  "BatteryAbsent": int(absent)}),
+                                  "Status": message.status & ~(_FALLBACK | _FALLBACK_DONE),
+                                  "BatteryAbsent": int(absent),
+                                  "Fallback": int(bool(message.status & _FALLBACK)),
+                                  "FallbackDone": int(bool(message.status & _FALLBACK_DONE))}),
         ]
     if isinstance(message, PwmCommand):
         return [_frame(_COMMAND, {"Seq": message.seq, "DutyLeft": message.duty_left,
@@ -242,7 +247,8 @@ class CanSampleAssembler:
         return Sample(t_ns=time_["TimestampUs"] * _NS_PER_US, seq=seq, gyro=adc["Gyro"],
                       tilt=adc["Tilt"], pot=adc["Pot"],
                       battery=-1 if time_["BatteryAbsent"] else adc["Battery"],
-                      status=time_["Status"])
+                      status=time_["Status"] | _FALLBACK * time_["Fallback"]
+                      | _FALLBACK_DONE * time_["FallbackDone"])
 
 
 def frame_bits(data_bytes: int, worst_case: bool = True) -> int:

@@ -26,7 +26,7 @@ from collections.abc import Iterable
 from typing import Callable
 
 from htv_ctrl.errors import TransportError
-from htv_hw.hal import LinkStats, PwmCommand, Sample, Status
+from htv_hw.hal import STATUS_MASK, LinkStats, PwmCommand, Sample
 from htv_hw.transport.messages import ArmRequest, Heartbeat
 
 SYNC0 = 0xA5
@@ -42,9 +42,6 @@ CRC_INIT = 0xFFFF
 DUTY_FULL_SCALE = 10000
 #: ``Sample.battery`` value meaning "this vehicle does not measure the battery".
 BATTERY_ABSENT = -1
-#: The status bits that are defined (:class:`~htv_hw.hal.Status`); others must be 0.
-STATUS_MASK = int(Status.ARMED | Status.WATCHDOG_TRIPPED | Status.ADC_OVERRUN
-                  | Status.BROWNOUT | Status.BRAKE)
 _NS_PER_US = 1000
 _UINT16_MAX = 0xFFFF
 _HALF_SEQ_RANGE = 0x8000

@@ -45,12 +45,26 @@ def test_safety_frames_win_arbitration_over_samples():
     assert all(m.frame_id <= 0x7FF and not m.is_extended_frame for m in DATABASE.messages)
 
 
-def test_dbc_status_range_is_exactly_the_defined_status_bits():
-    status = DATABASE.get_message_by_name("SAMPLE_TIME").get_signal_by_name("Status")
+def test_dbc_status_signals_carry_exactly_the_defined_status_bits():
+    message = DATABASE.get_message_by_name("SAMPLE_TIME")
     all_bits = 0
     for flag in Status:
         all_bits |= flag
-    assert status.maximum == all_bits
+    status = message.get_signal_by_name("Status")
+    carried = status.maximum
+    for name, flag in (("Fallback", Status.FALLBACK), ("FallbackDone", Status.FALLBACK_DONE)):
+        signal = message.get_signal_by_name(name)
+        assert (signal.length, signal.maximum) == (1, 1)
+        carried |= flag
+    assert carried == all_bits
+
+
+def test_fallback_bits_round_trip_in_bits_62_and_63():
+    for flag, bit in ((Status.FALLBACK, 62), (Status.FALLBACK_DONE, 63)):
+        s = sample(seq=3, t_ns=5_000, status=Status.ARMED | flag)
+        _, time_ = encode(s)
+        assert int.from_bytes(time_.data, "little") >> 56 == 0x01 | 1 << (bit - 56)
+        assert assemble(encode(s))[0] == [s]
 
 
 def test_sample_adc_bit_layout_is_the_documented_one():
@@ -134,7 +148,8 @@ def test_every_frame_decodes_with_cantools_to_the_message_fields():
     assert DATABASE.decode_message(adc.arbitration_id, adc.data) == {
         "Seq": 9, "Gyro": 2048, "Tilt": 2000, "Pot": 1000, "Battery": 0}
     assert DATABASE.decode_message(time_.arbitration_id, time_.data) == {
-        "Seq": 9, "TimestampUs": 123_456, "Status": 0x10, "BatteryAbsent": 1}
+        "Seq": 9, "TimestampUs": 123_456, "Status": 0x10, "BatteryAbsent": 1, "Fallback": 0,
+        "FallbackDone": 0}
     (arm,) = encode(ArmRequest(3, True))
     assert DATABASE.decode_message(ARM_ID, arm.data) == {"Seq": 3, "Armed": 1}
 
@@ -149,7 +164,7 @@ def test_every_frame_decodes_with_cantools_to_the_message_fields():
     (sample(t_ns=(T_US_MAX + 1) * 1000), "TimestampUs"),
     (sample(t_ns=1500), "microseconds"),
     (sample(seq=65536), "Seq"),
-    (sample(status=0x20), "Status"),
+    (sample(status=0x80), "Status"),
     (PwmCommand(0, 1.0001, 0.0), "DutyLeft"),
     (PwmCommand(0, 0.0, -1.5), "DutyRight"),
     (PwmCommand(0, math.nan, 0.0), "DutyLeft"),
@@ -286,11 +301,11 @@ def test_arbitrary_bytes_never_crash_nor_invent_a_sample(frames):
     possible = [Sample(t_ns=t["TimestampUs"] * 1000, seq=a["Seq"], gyro=a["Gyro"],
                        tilt=a["Tilt"], pot=a["Pot"],
                        battery=-1 if t["BatteryAbsent"] else a["Battery"],
-                       status=t["Status"])
+                       status=t["Status"] | 0x20 * t["Fallback"] | 0x40 * t["FallbackDone"])
                 for a in adcs for t in times if a["Seq"] == t["Seq"]]
     for s in out:
         assert s in possible
-        assert 0 <= s.status <= 0x1F and -1 <= s.battery <= 4095
+        assert 0 <= s.status <= 0x7F and -1 <= s.battery <= 4095
     stats = assembler.stats
     assert stats.frames_ok + stats.frames_bad + assembler.pending == len(frames)
     assert stats.frames_ok == 2 * len(out)

@@ -74,7 +74,7 @@ GOOD_SAMPLE = Sample(5_000_000, 1, 10, 20, 30, 40, 0)
     (Sample(1_000, 1, 70_000, 20, 30, 40, 0), ["gyro=70000"]),
     (Sample(1_000, 1, 10, -1, 30, 40, 0), ["tilt=-1"]),
     (Sample(1_000, 1, 10, 20, 30, -2, 0), ["battery=-2"]),
-    (Sample(1_000, 1, 10, 20, 30, 40, 0x20), ["status=32"]),
+    (Sample(1_000, 1, 10, 20, 30, 40, 0x80), ["status=128"]),
     (Sample(1_000.0, 1, 10, 20, 30, 40, 0), ["Sample"]),
     (PwmCommand(1, 1.0001, 0.0), ["duty_left=1.0001"]),
     (PwmCommand(1, 0.0, math.nan), ["duty_right=nan"]),
@@ -102,7 +102,7 @@ def test_encoder_rejects_values_the_frame_cannot_carry(msg, words):
     raw_frame(1, MessageType.ARM, 3, b"\x02"),
     raw_frame(17, MessageType.SAMPLE, 3, bytes(14) + (-2).to_bytes(2, "little", signed=True)
               + b"\x00"),
-    raw_frame(17, MessageType.SAMPLE, 3, bytes(16) + b"\x20"),
+    raw_frame(17, MessageType.SAMPLE, 3, bytes(16) + b"\x80"),
     raw_frame(16, MessageType.SAMPLE, 3, bytes(16)),
     raw_frame(1, MessageType.HEARTBEAT, 3, b"\x00"),
     raw_frame(0, 0x00, 3, b""),
