@@ -110,7 +110,7 @@ class Microcontroller:
         if not self.tripped:
             self.watchdog_trips += 1
             self.tripped = True
-            self._handover = False
+        self._handover = False   # an ARM 1 followed by silence hands nothing over
         if self.phase == Phase.ARMED and self.fallback is not None and self.estimate is not None:
             self._start_fallback()
 
