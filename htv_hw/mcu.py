@@ -73,7 +73,7 @@ class Microcontroller:
         self._bus_voltage = 0.0         # the driver's bus voltage at the last sample [V]
         self._start_ns = 0              # fallback start
         self._start_speed = 0.0         # v̂ at the fallback start [m/s]
-        self._integral = 0.0            # ξ of (F5): the integral of v̂ − v_ref [m]
+        self._integral = 0.0            # ξ of (F5): ∫ v̂ dt since v_ref reached 0 [m]
         self._rest_since_ns: int | None = None
         self._standing_since_ns = 0
 
@@ -115,11 +115,11 @@ class Microcontroller:
             self._start_fallback()
 
     # -- the samples ----------------------------------------------------------------------
-    def observe(self, sample: Sample, sense: BridgeSense | None) -> None:
+    def observe(self, sample: Sample, sense: BridgeSense) -> None:
         """Run the fallback estimator on the ``sample`` just converted and the driver's
         ``sense`` readings, and step the fallback's phases (no-op without a law)."""
         p = self.fallback
-        if p is None or sense is None:
+        if p is None:
             return
         self._t_ns = sample.t_ns
         self._bus_voltage = sense.bus_voltage
