@@ -2,9 +2,9 @@
 
 The closed loop of (F5) on eq (3) linearised for each rider; the simulated vehicle caught
 by the fallback alone; and a silent host in lean-and-turn, measured from the simulator's
-truth.  The host there is a stand-in made of the law's own functions (riding at a speed
-reference), because the project's controller cannot yet ride the heaviest riders
-(issue 9); tests/replay/test_replay_ride_fallback.py does the same with the real host.
+truth.  The host there is a stand-in made of the law's own functions, riding at a speed
+reference, so that every rider reaches about 1.3 m/s whatever the host controller's
+tuning; tests/replay/test_replay_ride_fallback.py does the same with the real host.
 """
 
 import math
