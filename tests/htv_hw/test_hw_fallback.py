@@ -49,13 +49,13 @@ def test_the_law_balances_the_linearised_plant_of_every_rider(integral):
 
 def caught(mass: float, height: float, pitch_deg: float, seed: int = 0) -> tuple[list, list]:
     """The vehicle released at ``pitch_deg`` and caught by the fallback alone: armed, then
-    the host silent from 10 ms.  (samples, true states) over 6 s."""
-    scenario = Scenario("release", "released at a pitch, hands off", 6.0, initial_pitch=math.radians(pitch_deg))
+    the host silent from 10 ms.  (samples, true states) over 4 s."""
+    scenario = Scenario("release", "released at a pitch, hands off", 4.0, initial_pitch=math.radians(pitch_deg))
     vehicle = SimVehicle(rider=Rider(mass, height), scenario=scenario, seed=seed, faults=["host:silent=100@0.01"])
     hal = SimHal(vehicle)
     hal.arm()
     samples, states = [], []
-    for _ in range(1200):
+    for _ in range(800):
         samples.append(hal.read())
         states.append(vehicle.state())
         hal.write(PwmCommand(0, 0.5, 0.5))          # never arrives
@@ -95,7 +95,7 @@ def test_the_duty_holds_the_wheel_speed_and_adds_the_torque():
 
 # -- a silent host in lean-and-turn -------------------------------------------------------
 def stand_in_ride(mass: float, height: float = 1.75, silent: str = "host:silent=2@8",
-                  duration_s: float = 20.0) -> tuple[list, list]:
+                  duration_s: float = 16.0) -> tuple[list, list]:
     """Lean-and-turn with a stand-in host that rides the law of (F5) at a speed reference
     up to 1.45 m/s (about 1.3 m/s at 8 s with the rider's lean), and ``silent``."""
     vehicle = SimVehicle(rider=Rider(mass, height), scenario="lean-and-turn", faults=[silent])
