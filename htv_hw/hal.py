@@ -17,8 +17,14 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from htv_ctrl.device_status import Status  # noqa: F401  (re-exported: the HAL's status bits)
+from htv_ctrl.device_status import Status  # (re-exported: the HAL's status bits)
 from htv_ctrl.errors import ConfigError
+
+
+#: every defined status bit (docs/protocol.md says what the host does with each); the
+#: others are reserved and must be 0
+STATUS_MASK = int(Status.ARMED | Status.WATCHDOG_TRIPPED | Status.ADC_OVERRUN | Status.BROWNOUT
+                  | Status.BRAKE | Status.FALLBACK | Status.FALLBACK_DONE)
 
 
 class Sample(NamedTuple):
