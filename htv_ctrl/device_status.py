@@ -13,10 +13,10 @@ import enum
 class Status(enum.IntFlag):
     """Status bits the microcontroller sends with every sample."""
 
-    ARMED = 0x01             # the H-bridges are enabled
-    WATCHDOG_TRIPPED = 0x02  # no command for the watchdog time: PWM forced off (or the fallback took over)
+    ARMED = 0x01             # the H-bridges are enabled (by the host, or by the fallback)
+    WATCHDOG_TRIPPED = 0x02  # no host message for the watchdog time (cleared by a COMMAND)
     ADC_OVERRUN = 0x04       # a conversion was missed; counts are the previous ones
     BROWNOUT = 0x08          # supply dipped below the microcontroller's threshold
     BRAKE = 0x10             # the H-bridges are in brake (both low sides on)
     FALLBACK = 0x20          # the microcontroller balances on its own law; host duties are ignored
-    FALLBACK_DONE = 0x40     # its fallback brought the vehicle to rest and cut the motors
+    FALLBACK_DONE = 0x40     # its fallback ended (at rest, or on a fall): motors cut until ARM
