@@ -232,7 +232,7 @@ class RideTrace:
     vehicle: SimVehicle | None
     pipeline: Pipeline | None = None
     truths: list[SampleTruth] = field(default_factory=list)
-    cycles: list[tuple] = field(default_factory=list)      # (t_ns, θ̂, Cθ, Cδ, mode)
+    cycles: list[tuple] = field(default_factory=list)      # (t_ns, θ̂, Cθ, Cδ, mode, bridge after the write)
     events: list[tuple] = field(default_factory=list)      # (t_ns, level, name, message)
     first_state: PipelineState | None = None
     last_state: PipelineState | None = None
@@ -254,10 +254,10 @@ class RideTrace:
         ``later``, ``later_named``: the loop's further inputs a newer loop may log, not
         measured here)."""
         c = out.cycle
-        self.cycles.append((sample.t_ns, c.theta, c.c_theta, c.c_delta, int(out.decision.mode)))
+        bridge = self.vehicle.drive.mode
+        self.cycles.append((sample.t_ns, c.theta, c.c_theta, c.c_delta, int(out.decision.mode), bridge))
         if self.first_state is None:
             self.first_state = state
-        bridge = self.vehicle.drive.mode
         if (self.pipeline is not None and self.last_bridge == _DRIVE and bridge != _DRIVE
                 and not self.vehicle.plant.fallen and len(self.holds) < EVENTS_LISTED):
             self.holds[sample.t_ns] = would_hold(self.vehicle, self.pipeline, self.last_state, out)
@@ -316,20 +316,22 @@ def _cuts(truth: np.ndarray, driving: np.ndarray, last_bridge: int, loop_last: i
     """Every motor cut: the bridges stop driving (brake or coast) after driving
     (``driving`` from :func:`_driving`).  A cut at sample k is decided after sample k
     (the bridges change over the next period), at that sample's true speed; ``cause``
-    the supervisor's mode at that cycle, ``loop`` (no cycle: the ride loop's own stop on
-    a lost stream) or ``ride end`` (the loop's safe stop after sample ``loop_last`` when
-    the last cycle's command, ``last_bridge``, drove); ``would_hold`` from ``holds``
-    (:func:`would_hold`; None: not asked)."""
+    the supervisor's mode at that cycle when its command stopped the bridges (``mode_at``:
+    sample time → (mode, bridge after that cycle's command)), ``between cycles`` when
+    they stopped with no cycle's command (the ride loop's stop on a lost stream, or the
+    microcontroller's own watchdog or fallback), or ``ride end`` (the loop's safe stop
+    after sample ``loop_last`` when the last cycle's command, ``last_bridge``, drove);
+    ``would_hold`` from ``holds`` (:func:`would_hold`; None: not asked)."""
     cut_at = np.flatnonzero(driving[:-1] & ~driving[1:])   # driving up to sample k, not after it
     cuts = []
     for k in cut_at:
         t_ns = int(truth[k, _COLUMN["t_ns"]])
         if k == loop_last and last_bridge == _DRIVE:
             cause = "ride end"
-        elif t_ns in mode_at:
-            cause = Mode(mode_at[t_ns]).name
+        elif t_ns in mode_at and mode_at[t_ns][1] != _DRIVE:
+            cause = Mode(mode_at[t_ns][0]).name
         else:
-            cause = "loop"
+            cause = "between cycles"
         cuts.append({"t_s": float(truth[k, _COLUMN["t"]]), "speed_mps": float(truth[k, _COLUMN["speed"]]),
                      "fallen": bool(truth[k, _COLUMN["fallen"]]), "cause": cause, "would_hold": holds.get(t_ns)})
     return cuts
@@ -373,7 +375,7 @@ def measure(task: SweepTask, trace: RideTrace, summary: dict, end_bridge: int, p
     col = {name: truth[:, i] for name, i in _COLUMN.items()}
     t, pitch, speed, fallen = col["t"], col["pitch"], col["speed"], col["fallen"] > 0.5
     cycles = np.array([c[:4] for c in trace.cycles], dtype=float).reshape(-1, 4)
-    mode_at = {c[0]: c[4] for c in trace.cycles}
+    mode_at = {c[0]: (c[4], c[5]) for c in trace.cycles}
     driving, with_duty = _driving(truth, end_bridge)
     cuts = _cuts(truth, driving, trace.last_bridge, (trace.loop_samples or len(truth)) - 1, mode_at, trace.holds)
     driven = with_duty[1:]   # on the ground and driven: a nonzero duty over the period after a fallen sample
@@ -491,8 +493,8 @@ _METRICS = {
                               "a vehicle that had not fallen and was not falling anyway (its twin left driving "
                               "did not fall) [m/s]; 0 if none"),
     "cuts": {"type": "array", "description": "the first motor cuts: t_s [s], speed_mps [m/s], fallen, cause (the "
-                                             "supervisor's mode, loop, or ride end), would_hold (the twin left "
-                                             "driving stayed up for 1.5 s; null: not asked)"},
+                                             "supervisor's mode, between cycles, or ride end), would_hold (the "
+                                             "twin left driving stayed up for 1.5 s; null: not asked)"},
     "cut_count": {"type": "integer", "description": "motor cuts in the ride [1]"},
     "final_mode": {"type": "string", "description": "the supervisor's mode at the end"},
     "faults": {"type": "array", "items": {"type": "string"},

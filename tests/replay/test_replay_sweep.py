@@ -105,9 +105,13 @@ def test_a_cut_is_timed_at_the_sample_after_which_the_bridges_stopped_driving():
               for k in range(6)]
     array = np.array(truths, dtype=float)
     cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, 5,
-                       {15_000_000: 6}, {})
+                       {15_000_000: (6, BridgeMode.BRAKE)}, {})
     assert cuts == [{"t_s": pytest.approx(0.015), "speed_mps": pytest.approx(0.8), "fallen": False,
                      "cause": "FALLEN", "would_hold": None}]
+    # that cycle's own command drove: the bridges stopped between cycles (the loop, the microcontroller)
+    cuts = sweep._cuts(array, sweep._driving(array, BridgeMode.BRAKE)[0], BridgeMode.BRAKE, 5,
+                       {15_000_000: (2, BridgeMode.DRIVE)}, {})
+    assert [c["cause"] for c in cuts] == ["between cycles"]
     # still driving at the end: the loop's safe stop is the cut, at the last sample
     driving = [_truth(k, speed=1.2) for k in range(4)]
     array = np.array(driving, dtype=float)
@@ -137,7 +141,9 @@ def test_the_measures_of_a_made_up_ride_that_falls_and_is_driven_on_the_ground()
     drive, brake = BridgeMode.DRIVE, BridgeMode.BRAKE
     truths = [_truth(k, speed=0.0 if k >= 4 else 1.0, pitch=min(0.1 * k, 0.35), fallen=k >= 4,
                      bridge=drive if k <= 7 else brake) for k in range(10)]
-    trace = sweep.RideTrace(vehicle=None, truths=truths, cycles=[(t.t_ns, t.pitch + 0.01, 2.0, 1.0, 6) for t in truths])
+    trace = sweep.RideTrace(vehicle=None, truths=truths,
+                            cycles=[(t.t_ns, t.pitch + 0.01, 2.0, 1.0, 6, after.bridge)   # a cycle's command acts
+                                    for t, after in zip(truths, truths[1:] + truths[-1:])])   # after it
     task = sweep.SweepTask(rider_of(80, 1.8), "stand", "chassis:push=900@0.01", 0, "default", 0.05)
     row = sweep.measure(task, trace, {"final_mode": "FALLEN", "faults": [], "cycles": 10, "overruns": 0},
                         int(BridgeMode.BRAKE), 0.005)
