@@ -67,7 +67,10 @@ class LinkStats:
 
     frames_ok: int = 0
     frames_bad: int = 0      # CRC or length failures
-    frames_lost: int = 0     # sequence numbers skipped
+    frames_lost: int = 0     # sequence numbers skipped (GAP steps of htv_hw.sequence)
+    duplicates: int = 0      # messages repeating the last accepted sequence number (dropped)
+    late: int = 0            # messages just behind the last accepted one: reordered (dropped)
+    restarts: int = 0        # the sender's counter restarted (htv_hw.sequence.RESTART_THRESHOLD)
     resyncs: int = 0         # times the decoder hunted for the sync bytes again
     bytes_discarded: int = 0
 

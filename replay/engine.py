@@ -1,7 +1,7 @@
 """The replay engine: rerun a ride log through the exact pipeline and check it bit for bit.
 
-A ride log holds every input the pipeline had (the raw samples and the ``samples_missed``
-the ride loop passed with each, :mod:`replay.ride`) and the configuration it was built
+A ride log holds every input the pipeline had (the raw samples and the ``samples_missed``,
+``late_periods`` and ``stop_request`` the ride loop passed with each, :mod:`replay.ride`) and the configuration it was built
 from (ControllerConfig and DeviceSet in the log's metadata).  :func:`load_ride` reads
 those inputs and the logged outputs — the ``/htv/command``, ``/htv/estimate`` and ``/htv/regulator`` messages of
 every cycle, the
@@ -30,6 +30,7 @@ import numpy as np
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
+from htv_hw.sequence import classify
 from replay import logformat as lf
 from replay.logreader import ChannelMessages, RideLog, Truncation
 from replay.pipeline import ride_pipeline
@@ -60,7 +61,9 @@ Event = tuple[int, str, str]  # (level 0–5, name, message)
 @dataclass
 class LoggedRide:
     """What a ride log holds for a rerun, cycle by cycle (index = cycle since the
-    recorder started): the raw ``samples`` and ``samples_missed`` as logged; the logged
+    recorder started): the raw ``samples`` and the ride loop's other pipeline inputs
+    ``samples_missed``, ``late_periods`` and ``stop_requests`` as logged (the last two 0 in
+    logs older than them); the logged
     values of :data:`FIELDS` (``values[field][cycle]``); ``supervisor`` {cycle: (mode, reason,
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
@@ -72,6 +75,8 @@ class LoggedRide:
     devices: object
     samples: list[Sample] = field(default_factory=list)
     samples_missed: list[int] = field(default_factory=list)
+    late_periods: list[int] = field(default_factory=list)
+    stop_requests: list[int] = field(default_factory=list)
     values: dict[str, tuple] = field(default_factory=dict)
     supervisor: dict[int, tuple[str, str, int]] = field(default_factory=dict)
     events: dict[int, list[Event]] = field(default_factory=dict)
@@ -175,6 +180,13 @@ def _jsonable(value):
 # -- reading ------------------------------------------------------------------------------
 #: the /htv/sample fields read: the Sample's, then samples_missed
 _SAMPLE_KEYS = (*Sample._fields, "samples_missed")
+#: the /htv/sample fields added after format 2 (absent: 0), read after those: the ride loop's other pipeline inputs
+_OPTIONAL_SAMPLE_KEYS = ("late_periods", "stop_request")
+_sample_part = itemgetter(*_SAMPLE_KEYS)
+
+
+def _sample_row(m: dict) -> tuple:
+    return _sample_part(m) + tuple(m.get(key, 0) for key in _OPTIONAL_SAMPLE_KEYS)
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
@@ -194,7 +206,7 @@ def _event_row(m: dict) -> Event | None:
 _ROW_OF = {lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS), lf.TOPIC_REGULATOR: _regulator_row,
            lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS)}
 #: what a message of each channel read gives
-_READ_AS = {lf.TOPIC_SAMPLE: itemgetter(*_SAMPLE_KEYS), **_ROW_OF,
+_READ_AS = {lf.TOPIC_SAMPLE: _sample_row, **_ROW_OF,
             lf.TOPIC_SUPERVISOR: itemgetter("mode", "reason", "flags"), lf.TOPIC_EVENTS: _event_row}
 #: the ranks of the problems one message can have, in the order they are looked for
 _UNDECODABLE, _OUT_OF_ORDER, _FIELD_MISSING = range(3)
@@ -319,8 +331,9 @@ def load_ride(log: RideLog) -> LoggedRide:
     if complete == 0:
         where = f" ({ride.truncated_at})" if ride.truncated_at else ""
         raise LogFormatError(f"ride log {path} holds no complete cycle to replay{where}")
-    *sample_columns, missed = zip(*rows[lf.TOPIC_SAMPLE][:complete])
+    *sample_columns, missed, late, stop = zip(*rows[lf.TOPIC_SAMPLE][:complete])
     ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
+    ride.late_periods, ride.stop_requests = list(late), list(stop)
     ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR)
                                     for column in zip(*rows[topic][:complete]))))
     return ride
@@ -379,7 +392,7 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     open_loop = config != ride.config or devices != ride.devices
     logged_accel = ride.values["estimate.accel_compensation"]
     logged_torque = ride.values["estimate.observer_torque"]
-    samples, missed = ride.samples, ride.samples_missed
+    samples, missed, late, stops = ride.samples, ride.samples_missed, ride.late_periods, ride.stop_requests
     n = len(samples)
     rows = [None] * n
     modes, reasons, fault_flags, expected = [None] * n, [None] * n, [0] * n, [0] * n
@@ -387,14 +400,14 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     output, advance = pipeline.output, pipeline.advance
     state = pipeline.initial_state(samples[0])
     with_logged_motion = _logged_motion_setter(state)
-    previous_seq = samples[0].seq - 1
+    previous_seq = None
     for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
-        expected[k] = (sample.seq - previous_seq - 1) & 0xFFFF
+        expected[k] = classify(previous_seq, sample.seq).missed
         previous_seq = sample.seq
         if open_loop and k:
             state = with_logged_motion(state, logged_accel[k - 1], logged_torque[k - 1])
-        out = output(state, sample, missed[k])
+        out = output(state, sample, missed[k], late[k], stops[k])
         state = advance(state, out)
         c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command
         p, y = state.controller.pitch, state.controller.yaw

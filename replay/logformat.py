@@ -120,11 +120,13 @@ _NONFINITE = {
 }
 
 
-def _message_schema(title: str, description: str, properties: dict) -> dict:
-    """A top-level channel schema (its ``title`` is the MCAP schema name)."""
+def _message_schema(title: str, description: str, properties: dict, optional: tuple[str, ...] = ()) -> dict:
+    """A top-level channel schema (its ``title`` is the MCAP schema name); the fields
+    named ``optional`` were added after format 2 and are not required."""
     return {"$schema": _DRAFT, "title": title, "description": description, "type": "object",
             "properties": {**properties, "nonfinite": _NONFINITE},
-            "required": _required(properties), "additionalProperties": False}
+            "required": [name for name in _required(properties) if name not in optional],
+            "additionalProperties": False}
 
 
 def _reading(quantity: str, unit: str) -> dict:
@@ -155,7 +157,15 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
                        "8 BROWNOUT, 16 BRAKE"),
     "samples_missed": _integer("sample periods that passed without a sample before this cycle [1]: the gap in "
                                "sequence numbers since the previous cycle, as the ride loop passed it to "
-                               "Pipeline.output", 0)})
+                               "Pipeline.output", 0),
+    "late_periods": _integer("sample periods this sample reached the host later than the link's fixed latency, "
+                             "from its timestamp against the host's arrival clock, as the ride loop passed it to "
+                             "Pipeline.output [1] (optional: absent in older logs, read as 0)", 0),
+    "stop_request": _integer("the ride loop's stop request passed to Pipeline.output [1]: 0 none, 1 ride time "
+                             "over, 2 operator (Ctrl-C / SIGTERM) (optional, read as 0)", 0),
+    "samples_dropped": _integer("samples the ride loop received before this one and dropped by the sequence rule: "
+                                "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0)},
+    optional=("late_periods", "stop_request", "samples_dropped"))
 
 _MEASUREMENTS = _message_schema("htv.Measurements", "the sample's counts converted to SI with plausibility flags", {
     "gyro": _reading("gyro pitch rate ωP", "rad/s"),

@@ -34,6 +34,7 @@ from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from htv_ctrl.errors import LogFormatError
+from htv_hw.sequence import SequenceTracker
 from replay import logformat as lf
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -470,15 +471,18 @@ def _channel_info(channel: Channel, schemas: dict[int, Schema]) -> ChannelInfo:
 def summarize(log: RideLog) -> dict:
     """What is in a ride log, in one dict: duration [s] (last minus first log time, plus
     one sample period: the time the samples stand for), messages and rates [Hz] per
-    channel, gaps of the raw sample stream, events, supervisor states, deadline
+    channel, gaps of the raw sample stream (sequence numbers by :mod:`htv_hw.sequence`:
+    missing ones, restarts, any logged sample the rule would have dropped; the samples the
+    ride loop dropped; the largest lateness), events, supervisor states, deadline
     overruns, drops and write errors, the embedded configuration, and whether the file
     was closed or where it stops.  Reads the sample, timing, event and supervisor
     channels once."""
     period_s = 1.0 / float(log.config.get("rate_hz", 200.0))
     start = log.start_ns or 0
-    previous_t = previous_seq = None
+    previous_t = None
     largest_gap_ns = 0
-    gaps = missing_seq = 0
+    gaps = dropped = max_late = 0
+    sequence = SequenceTracker()  # the logged samples are those the ride loop accepted
     overruns = 0
     worst_latency_ns = 0
     timing_drops = 0
@@ -491,8 +495,10 @@ def summarize(log: RideLog) -> dict:
                 gap = d["t_ns"] - previous_t
                 largest_gap_ns = max(largest_gap_ns, gap)
                 gaps += gap > 1.5 * period_s * 1e9
-                missing_seq += (d["seq"] - previous_seq - 1) % 65536
-            previous_t, previous_seq = d["t_ns"], d["seq"]
+            sequence.step(d["seq"])
+            dropped += d.get("samples_dropped", 0)
+            max_late = max(max_late, d.get("late_periods", 0))
+            previous_t = d["t_ns"]
         elif message.topic == lf.TOPIC_TIMING:
             overruns += d["overrun"]
             worst_latency_ns = max(worst_latency_ns, d["latency_ns"])
@@ -518,7 +524,10 @@ def summarize(log: RideLog) -> dict:
         "channels": dict(log.counts),
         "rates_hz": {topic: (n / duration if duration > 0 else None) for topic, n in log.counts.items()},
         "gaps": {"sample_period_s": period_s, "largest_s": largest_gap_ns / 1e9,
-                 "over_1_5_periods": int(gaps), "missing_seq": int(missing_seq)},
+                 "over_1_5_periods": int(gaps), "missing_seq": sequence.stats.frames_lost,
+                 "sequence_restarts": sequence.stats.restarts,
+                 "out_of_sequence": sequence.stats.duplicates + sequence.stats.late,
+                 "samples_dropped": int(dropped), "max_late_periods": int(max_late)},
         "events": events,
         "supervisor": supervisor,
         "overruns": int(overruns),

@@ -106,7 +106,8 @@ _CYCLE, _CycleRecord = _layout(
     *_HEADER_FIELDS, ("cycle", "Q"),
     ("arrival_ns", "q"), ("written_ns", "q"), ("period_ns", "q"), ("overrun", "?"),
     ("sample_t_ns", "q"), ("seq", "q"), ("gyro", "q"), ("tilt", "q"), ("pot", "q"), ("battery", "q"),
-    ("status", "q"), ("samples_missed", "q"),
+    ("status", "q"), ("samples_missed", "q"), ("late_periods", "q"), ("stop_request", "q"),
+    ("samples_dropped", "q"),
     ("gyro_value", "d"), ("gyro_flags", "q"), ("tilt_value", "d"), ("tilt_flags", "q"),
     ("pot_value", "d"), ("pot_flags", "q"), ("battery_value", "d"), ("battery_flags", "q"),
     ("theta", "d"), ("omega", "d"), ("gyro_bias", "d"), ("nis", "d"), ("delta", "d"), ("delta_dot", "d"),
@@ -296,9 +297,12 @@ class Recorder:
 
     # -- the control thread's calls ------------------------------------------------------
     def record_cycle(self, t_ns: int, sample: Sample, out: PipelineOutput, timing: CycleTiming,
-                     state: PipelineState, samples_missed: int = 0) -> None:
-        """Queue one cycle: the raw ``sample`` and the ``samples_missed`` the loop passed
-        to ``Pipeline.output`` with it (the replay inputs), what the pipeline made of them
+                     state: PipelineState, samples_missed: int = 0, late_periods: int = 0, stop_request: int = 0,
+                     samples_dropped: int = 0) -> None:
+        """Queue one cycle: the raw ``sample`` and the ``samples_missed``, ``late_periods``
+        and ``stop_request`` the loop passed to ``Pipeline.output`` with it (the replay
+        inputs), the ``samples_dropped`` (duplicates, late ones) the loop received before
+        it and did not pass on, what the pipeline made of them
         (``out``), ``state`` after this cycle's Step 5 (for K̂P, K̂D, K) and the loop
         ``timing``; logged at ``t_ns`` [ns, microcontroller clock].  Costs the caller about 1.5 µs
         with hot caches, 5–7 µs in a 1 kHz loop that sleeps between cycles (see
@@ -315,7 +319,7 @@ class Recorder:
                 _KIND_CYCLE, _CYCLE_SIZE, self.drops, t_ns, self._cycles,
                 timing.arrival_ns, timing.written_ns, timing.period_ns, timing.overrun,
                 sample.t_ns, sample.seq, sample.gyro, sample.tilt, sample.pot, sample.battery, sample.status,
-                samples_missed, r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags,
+                samples_missed, late_periods, stop_request, samples_dropped, r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags,
                 r.battery.value, r.battery.flags,
                 c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot, ctl.accel, ctl.observer.torque,
                 p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
@@ -539,7 +543,9 @@ def _cycle_messages(r) -> tuple:
     """The channel messages of one cycle record, as (topic, message dict) pairs."""
     return (
         (lf.TOPIC_SAMPLE, {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
-                           "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed}),
+                           "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
+                           "late_periods": r.late_periods, "stop_request": r.stop_request,
+                           "samples_dropped": r.samples_dropped}),
         (lf.TOPIC_MEASUREMENTS, {"gyro": {"value": r.gyro_value, "flags": r.gyro_flags},
                                  "tilt": {"value": r.tilt_value, "flags": r.tilt_flags},
                                  "pot": {"value": r.pot_value, "flags": r.pot_flags},

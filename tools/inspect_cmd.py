@@ -47,7 +47,9 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"  {topic:22} {count:9d} {('%.1f Hz' % rate) if rate is not None else '-':>10}")
     g = s["gaps"]
     lines.append(f"samples: period {g['sample_period_s'] * 1e3:.3f} ms, largest gap {g['largest_s'] * 1e3:.3f} ms, "
-                 f"{g['over_1_5_periods']} gaps > 1.5 periods, {g['missing_seq']} missing sequence numbers")
+                 f"{g['over_1_5_periods']} gaps > 1.5 periods, {g['missing_seq']} missing sequence numbers, "
+                 f"{g['sequence_restarts']} restarts, {g['samples_dropped']} dropped by the ride loop "
+                 f"(duplicates, late), at most {g['max_late_periods']} periods late")
     lines.append(f"deadline overruns: {s['overruns']} (worst latency {s['worst_latency_us']:.1f} µs)")
     errors = "unknown (not closed)" if s["write_errors"] is None else s["write_errors"]
     lines.append(f"recorder drops: {s['drops']}, write errors: {errors}")

@@ -4,8 +4,11 @@ Runs the controller against a backend for --duration seconds, optionally recordi
 ride to an MCAP log (--out), shows a status line while riding (on a terminal, or with
 --status), and prints a summary of the ride (or one JSON object with --json).
 Backends: sim (in-process simulated vehicle), serial:URL (any pyserial URL or device
-path), can:INTERFACE:CHANNEL (any python-can interface).  Ctrl-C or SIGTERM stops the
-motors first, then closes the log.  --excite makes it an identification ride: a known
+path), can:INTERFACE:CHANNEL (any python-can interface).  When the ride time is over, or on
+Ctrl-C or SIGTERM, the ride ends with a controlled stop (the supervisor brings the vehicle to
+rest upright, then disarms; at most --stop-time seconds, then the motors are cut; a second
+Ctrl-C cuts at once), then the log is closed.  The exit status says how the ride ended
+(listed below).  --excite makes it an identification ride: a known
 band-limited torque is added to the commands (replay.identify.Excitation, recorded in
 the log) so that ``htv identify`` can estimate the plant from the log.
 """
@@ -22,12 +25,28 @@ from htv_ctrl.errors import ConfigError
 from htv_hw.hal import open_hal
 from replay.pipeline import ride_pipeline
 from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.ride import DEFAULT_STOP_TIMEOUT_S, STOPS, RideLoop
 from tools.options import (add_controller_options, add_vehicle_options, controller_config,
                            refuse_vehicle_options, vehicle_options)
 
 
+#: the exit status of each way a ride ends (the summary's ``stop``, :data:`replay.ride.STOPS`);
+#: 2 is bad input, before anything moves
+EXIT_STATUS = {"completed": 0, "operator": 0, "cut": 3, "fallen": 4, "link lost": 5, "log error": 6}
+assert set(EXIT_STATUS) == set(STOPS)
+EXIT_STATUS_HELP = """exit status (how the ride ended: the summary's "stop"):
+  0  completed: ride time over, controlled stop to rest, disarmed
+  0  operator:  Ctrl-C / SIGTERM, controlled stop to rest, disarmed
+  2  bad input (options, configuration, backend): nothing was armed
+  3  cut:       the controlled stop did not finish within --stop-time, or a second Ctrl-C
+  4  fallen:    the supervisor declared a fall
+  5  link lost: the sample stream stopped or the link failed
+  6  log error: the log could not be written (--on-log-error disarm)"""
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.epilog = EXIT_STATUS_HELP
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--backend", default="sim", metavar="SPEC",
                    help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
     p.add_argument("--duration", type=float, default=60.0, metavar="S", help="ride length in seconds (default 60)")
@@ -36,6 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", metavar="RIDE.mcap", help="record the ride to this MCAP log")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument("--stop-time", type=float, default=DEFAULT_STOP_TIMEOUT_S, metavar="S",
+                   help="longest controlled stop at the end of the ride, in seconds of samples, before the motors "
+                        f"are cut (default {DEFAULT_STOP_TIMEOUT_S:g})")
     p.add_argument("--on-log-error", choices=("continue", "disarm"), default="continue",
                    help="when the log cannot be written mid-ride: go on riding (default) or stop safely")
     p.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
@@ -100,6 +122,10 @@ def print_summary(summary: dict) -> None:
         e = summary["excitation"]
         print(f"excitation: {e['pitch_torque_rms']:g} N*m rms pitch, {e['yaw_torque_rms']:g} N*m rms yaw, "
               f"{e['band_hz'][0]:g}-{e['band_hz'][1]:g} Hz, {e['start_s']:g}-{e['stop_s']:g} s, seed {e['seed']}")
+    print(f"ended: {summary['stop']} (controlled stop {summary['stop_cycles']} cycles); samples: "
+          f"{summary['samples_missed']} missed, {summary['samples_duplicated']} duplicated and "
+          f"{summary['samples_late']} late (dropped), {summary['sequence_restarts']} sequence restarts, "
+          f"at most {summary['max_late_periods']} periods late")
     print("faults: " + ("; ".join(summary["faults"]) if summary["faults"] else "none"))
 
 
@@ -122,6 +148,8 @@ def _status_writer(text: str) -> None:
 def run(args: argparse.Namespace) -> int:
     if not 0.0 < args.duration <= 86400.0:
         raise ConfigError(f"--duration must be between 0 and 86400 s, got {args.duration}")
+    if not 0.0 <= args.stop_time <= 600.0:
+        raise ConfigError(f"--stop-time must be between 0 and 600 s, got {args.stop_time}")
     config = controller_config(args)
     excite = excitation(args)
     pipeline = ride_pipeline(config, excite)
@@ -136,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
                                            **({"excitation": excite} if excite else {})}, force=args.force,
                                 lossless=args.fast)  # simulated time may wait for the disk; a vehicle never
         loop = RideLoop(hal, pipeline, recorder, _status_writer if show_status else None,
-                        disarm_on_log_error=args.on_log_error == "disarm")
+                        disarm_on_log_error=args.on_log_error == "disarm", stop_timeout_s=args.stop_time)
         previous = {sig: signal.signal(sig, lambda *_: loop.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             summary = loop.run(args.duration)   # stops the motors before it returns
@@ -156,7 +184,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print_summary(summary)
-    link_faults = [f for f in summary["faults"] if f.startswith(("TransportError", "DeviceFault"))]
-    for fault in link_faults:
-        print(f"htv ride: error: {fault}", file=sys.stderr)
-    return 2 if link_faults else 1 if summary["faults"] else 0
+    for fault in summary["faults"]:
+        if fault.startswith(("TransportError", "DeviceFault")):
+            print(f"htv ride: error: {fault}", file=sys.stderr)
+    return EXIT_STATUS[summary["stop"]]

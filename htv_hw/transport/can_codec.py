@@ -27,6 +27,7 @@ import cantools
 
 from htv_ctrl.errors import ConfigError, TransportError
 from htv_hw.hal import LinkStats, PwmCommand, Sample
+from htv_hw.sequence import SequenceTracker
 from htv_hw.transport.messages import ArmRequest, Heartbeat, HostMessage
 
 #: The DBC shipped in the package.
@@ -49,7 +50,6 @@ SAMPLE_TIME_ID = _SAMPLE_TIME.frame_id
 #: Identifiers of the frames the microcontroller sends (up).
 SAMPLE_IDS = (SAMPLE_ADC_ID, SAMPLE_TIME_ID)
 
-_SEQ_MODULUS = 1 << 16
 _NS_PER_US = 1000
 
 
@@ -171,11 +171,12 @@ class CanSampleAssembler:
     - ``frames_ok``: sample frames used in a delivered sample (two per sample);
     - ``frames_bad``: sample frames discarded — undecodable (wrong length, remote),
       a signal outside its DBC range, an orphan half (its partner never followed),
-      a repeated half with different data, or both halves of a repeated sample;
-    - ``frames_lost``: samples never delivered, from the gaps in the delivered
-      sequence numbers (uint16, wrap-aware);
-    - ``resyncs``: times the sequence jumped backwards (a microcontroller reset), which
-      are accepted as a new start rather than counted as ~65 000 lost samples.
+      or a repeated half with different data;
+    - ``frames_lost``, ``duplicates``, ``late``, ``restarts``: the delivered samples'
+      sequence numbers by the rule of :mod:`htv_hw.sequence` (a restarted counter is a
+      restart, not ~65 000 lost samples).  Every assembled sample is delivered, a
+      repeated or late one too: dropping it is the receiver's call (the ride loop's),
+      by the same rule.
 
     Frames on other identifiers are ignored and not counted.  A half waiting for its
     partner is not yet counted, so after :meth:`feed` returns,
@@ -185,7 +186,7 @@ class CanSampleAssembler:
     def __init__(self, stats: LinkStats | None = None) -> None:
         self.stats = stats if stats is not None else LinkStats()
         self._pending: _Half | None = None
-        self._last_seq: int | None = None
+        self._sequence = SequenceTracker(self.stats)
 
     @property
     def pending(self) -> int:
@@ -225,20 +226,10 @@ class CanSampleAssembler:
             return self._deliver(pending.values, half.values)
         return self._deliver(half.values, pending.values)
 
-    def _deliver(self, adc: dict, time_: dict) -> Sample | None:
-        stats = self.stats
+    def _deliver(self, adc: dict, time_: dict) -> Sample:
         seq = adc["Seq"]
-        if self._last_seq is not None:
-            step = (seq - self._last_seq) % _SEQ_MODULUS
-            if step == 0:
-                stats.frames_bad += 2
-                return None
-            if step < _SEQ_MODULUS // 2:
-                stats.frames_lost += step - 1
-            else:
-                stats.resyncs += 1
-        self._last_seq = seq
-        stats.frames_ok += 2
+        self._sequence.step(seq)
+        self.stats.frames_ok += 2
         return Sample(t_ns=time_["TimestampUs"] * _NS_PER_US, seq=seq, gyro=adc["Gyro"],
                       tilt=adc["Tilt"], pot=adc["Pot"],
                       battery=-1 if time_["BatteryAbsent"] else adc["Battery"],

@@ -27,6 +27,7 @@ from typing import Callable
 
 from htv_ctrl.errors import TransportError
 from htv_hw.hal import LinkStats, PwmCommand, Sample, Status
+from htv_hw.sequence import SequenceTracker
 from htv_hw.transport.messages import ArmRequest, Heartbeat
 
 SYNC0 = 0xA5
@@ -46,8 +47,6 @@ BATTERY_ABSENT = -1
 STATUS_MASK = int(Status.ARMED | Status.WATCHDOG_TRIPPED | Status.ADC_OVERRUN
                   | Status.BROWNOUT | Status.BRAKE)
 _NS_PER_US = 1000
-_UINT16_MAX = 0xFFFF
-_HALF_SEQ_RANGE = 0x8000
 
 
 class MessageType(enum.IntEnum):
@@ -213,9 +212,10 @@ class StreamDecoder:
     Partial frames are kept across :meth:`feed` calls, so the result does not depend on
     how the stream is chunked.  ``stats`` (:class:`~htv_hw.hal.LinkStats`) counts:
     ``frames_ok`` accepted frames; ``frames_bad`` candidate frames rejected (unknown
-    type, length not the type's, CRC mismatch, value out of range); ``frames_lost``
-    sequence numbers skipped, per message type, uint16 wrap-aware (a repeated or
-    backward step of up to 32767 counts nothing); ``resyncs`` times alignment was lost
+    type, length not the type's, CRC mismatch, value out of range); ``frames_lost``,
+    ``duplicates``, ``late`` and ``restarts``: each message type's sequence numbers by the
+    rule of :mod:`htv_hw.sequence` (every intact message is still returned: dropping a
+    duplicate or late one is the receiver's call, e.g. the ride loop's); ``resyncs`` times alignment was lost
     and the sync hunt began; ``bytes_discarded`` bytes that are in no accepted frame.
 
     Resynchronisation: after a rejected candidate the hunt resumes at the byte after its
@@ -227,7 +227,7 @@ class StreamDecoder:
         self.stats = LinkStats()
         self._buf = bytearray()
         self._specs = {int(t): (PAYLOAD_SIZE[t], _DECODERS[t]) for t in map(MessageType, accept)}
-        self._last_seq: dict[int, int] = {}
+        self._trackers = {t: SequenceTracker(self.stats) for t in self._specs}
         self._aligned = True
 
     @property
@@ -250,7 +250,7 @@ class StreamDecoder:
         n = len(buf)
         specs = self._specs
         stats = self.stats
-        last_seq = self._last_seq
+        trackers = self._trackers
         out = []
         pos = 0
         while True:
@@ -283,12 +283,7 @@ class StreamDecoder:
                 self._discard(1)
                 pos += 1
                 continue
-            last = last_seq.get(msg_type)
-            if last is not None:
-                gap = (seq - last - 1) & _UINT16_MAX
-                if gap < _HALF_SEQ_RANGE:
-                    stats.frames_lost += gap
-            last_seq[msg_type] = seq
+            trackers[msg_type].step(seq)
             stats.frames_ok += 1
             self._aligned = True
             out.append(msg)

@@ -236,17 +236,27 @@ def test_repeated_frame_is_dropped_and_conflicting_halves_discarded():
     assert out == [] and assembler.stats.frames_bad == 2 and assembler.pending == 1
 
 
-def test_a_repeated_sample_is_delivered_once():
+def test_a_repeated_sample_is_delivered_and_counted_as_a_duplicate_not_as_loss():
     (s,) = stream([5])
     out, assembler = assemble(frames_of([s, s]))
-    assert out == [s] and assembler.stats.frames_bad == 2
+    assert out == [s, s]
+    stats = assembler.stats
+    assert (stats.frames_bad, stats.frames_lost, stats.duplicates, stats.late) == (0, 0, 1, 0)
 
 
-def test_backward_jump_is_a_resync_not_loss():
+def test_a_swapped_pair_counts_one_gap_and_one_late_sample():
+    sent = stream([10, 12, 11, 13])
+    out, assembler = assemble(frames_of(sent))
+    assert out == sent
+    stats = assembler.stats
+    assert (stats.frames_lost, stats.late, stats.duplicates, stats.restarts) == (1, 1, 0, 0)
+
+
+def test_backward_jump_is_a_restart_not_loss():
     sent = stream([5000, 5001, 0, 1])
     out, assembler = assemble(frames_of(sent))
     assert out == sent
-    assert (assembler.stats.frames_lost, assembler.stats.resyncs) == (0, 1)
+    assert (assembler.stats.frames_lost, assembler.stats.restarts) == (0, 1)
 
 
 def test_bad_frames_are_counted_and_foreign_ones_ignored():

@@ -104,7 +104,7 @@ def test_arm_and_disarm_show_in_the_status_bits(backend):
 def test_a_short_ride_balances_with_no_bad_frames(backend):
     spec, options, _ = backend
     with open_hal(spec, rate_hz=RATE, **options) as hal:
-        summary = ride(hal, Pipeline(ControllerConfig()), 3.0, read_timeout_s=1.0)
+        summary = ride(hal, Pipeline(ControllerConfig()), 3.0, read_timeout_s=1.0, stop_timeout_s=0.0)
     assert summary["faults"] == []
     assert summary["max_abs_pitch_deg"] < 10.0
     assert summary["frames_bad"] == 0 and summary["frames_lost"] == 0
@@ -129,7 +129,7 @@ def test_a_vanishing_device_is_a_transport_error_and_a_safe_stop():
             device.stop()
 
         threading.Thread(target=kill_soon).start()
-        ride_result = ride(hal, Pipeline(ControllerConfig()), 600.0, read_timeout_s=1.0)
+        ride_result = ride(hal, Pipeline(ControllerConfig()), 600.0, read_timeout_s=1.0, stop_timeout_s=0.0)
     assert len(ride_result["faults"]) == 1 and ride_result["faults"][0].startswith("TransportError")
     assert "\n" not in ride_result["faults"][0]
     assert not hal.armed
@@ -140,7 +140,7 @@ def test_corrupted_and_dropped_frames_are_counted_not_delivered():
     device = SimDevice("serial", "--fault", "frames:corrupt=0.05@0", "--fault", "frames:drop=0.05@0", lockstep=False)
     try:
         with open_hal(device.spec, rate_hz=RATE) as hal:
-            summary = ride(hal, Pipeline(ControllerConfig()), 4.0, read_timeout_s=1.0)
+            summary = ride(hal, Pipeline(ControllerConfig()), 4.0, read_timeout_s=1.0, stop_timeout_s=0.0)
     finally:
         device.stop()
     assert summary["faults"] == []
@@ -153,7 +153,7 @@ def test_lean_and_turn_over_a_pty_to_sim_device(rider):
     device = SimDevice("serial", "--rider", rider, scenario="lean-and-turn")
     try:
         with open_hal(device.spec, rate_hz=RATE) as hal:
-            summary = ride(hal, Pipeline(ControllerConfig()), 60.0, read_timeout_s=1.0)
+            summary = ride(hal, Pipeline(ControllerConfig()), 60.0, read_timeout_s=1.0, stop_timeout_s=0.0)
     finally:
         device.stop()
     assert summary["faults"] == [] and summary["cycles"] == 12000

@@ -139,14 +139,17 @@ def test_resync_resumes_after_the_false_sync_not_after_its_claimed_length():
     assert (decoder.stats.frames_bad, decoder.stats.bytes_discarded) == (1, 10)
 
 
-def test_frames_lost_counts_sequence_gaps_per_type_wrap_aware():
+def test_sequence_numbers_are_counted_per_type_by_the_sequence_rule():
     decoder = StreamDecoder(DOWNLINK)
-    seqs = [65533, 65535, 0, 3, 3, 2, 4]  # gap 1, wrap, gap 2, repeat, step back, gap 1
-    decoder.feed(b"".join(encode_command(PwmCommand(s, 0.0, 0.0)) for s in seqs))
+    seqs = [65533, 65535, 0, 3, 3, 2, 4, 60000]  # gap 1, wrap, gap 2, repeat, step back, next, restart
+    out = decoder.feed(b"".join(encode_command(PwmCommand(s, 0.0, 0.0)) for s in seqs))
     decoder.feed(encode_heartbeat(Heartbeat(100)) + encode_heartbeat(Heartbeat(105)))
     decoder.feed(encode_arm(ArmRequest(7, True)))
-    assert decoder.stats.frames_ok == len(seqs) + 3
-    assert decoder.stats.frames_lost == (1 + 2 + 1) + 4
+    assert [m.seq for m in out] == seqs  # every intact frame is returned; dropping is the receiver's call
+    stats = decoder.stats
+    assert stats.frames_ok == len(seqs) + 3
+    assert stats.frames_lost == (1 + 2) + 4
+    assert (stats.duplicates, stats.late, stats.restarts) == (1, 1, 1)
 
 
 def test_partial_frame_is_kept_across_feeds():

@@ -10,6 +10,7 @@ import time
 import pytest
 
 from htv_hw.hal import PwmCommand, Sample
+from htv_hw.sequence import RESTART_THRESHOLD
 from htv_hw.transport.framing import UPLINK, StreamDecoder, encode_arm, encode_command
 from htv_hw.transport.messages import ArmRequest
 from htv_hw.transport.pty import PtyDeviceLink, open_pty
@@ -114,7 +115,10 @@ def test_host_not_reading_fills_the_pty_and_frames_are_dropped_whole(pty_link):
         assert received[0] == sample(0) and received[-1] == sample(4000)
         assert decoder.stats.frames_bad == 0  # never a frame cut by another
         assert len(received) + link.samples_dropped == 4001
-        assert decoder.stats.frames_lost == link.samples_dropped
+        if link.samples_dropped <= RESTART_THRESHOLD:
+            assert decoder.stats.frames_lost == link.samples_dropped
+        else:  # more than a live link can lose: the sequence rule reads the jump as a restarted counter
+            assert (decoder.stats.frames_lost, decoder.stats.restarts) == (0, 1)
     finally:
         os.close(host)
 

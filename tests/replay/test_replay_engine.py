@@ -25,7 +25,7 @@ def record(path, hal, config, duration_s, scenario):
     pipeline = Pipeline(config)
     with Recorder(path, {"config": config, "devices": pipeline.devices, "scenario": scenario},
                   background=False) as recorder:
-        summary = RideLoop(hal, pipeline, recorder, read_timeout_s=1.0).run(duration_s)
+        summary = RideLoop(hal, pipeline, recorder, read_timeout_s=1.0, stop_timeout_s=0.0).run(duration_s)
     assert recorder.drops == 0 and recorder.errors == 0
     return summary
 

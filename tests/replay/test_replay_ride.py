@@ -22,7 +22,9 @@ def _ride(rider, scenario="lean-and-turn", duration=30.0, settings=(), seed=2):
         if s.t > 2.0:  # after the first handlebar transient
             worst["yaw_error"] = max(worst["yaw_error"], abs(s.yaw - s.yaw_ref))
 
-    summary = ride(hal, Pipeline(ControllerConfig().with_settings(list(settings))), duration, watch)
+    # these rides are about riding: no controlled stop after the ride time (stop_timeout_s=0 cuts at once)
+    summary = ride(hal, Pipeline(ControllerConfig().with_settings(list(settings))), duration, watch,
+                   stop_timeout_s=0.0)
     return summary, worst, vehicle.state()
 
 
@@ -51,7 +53,7 @@ def test_without_acceleration_compensation_the_kalman_filter_does_not_ride_eithe
 def test_a_ride_is_deterministic_for_a_seed():
     a, _, fa = _ride("60", duration=5.0, seed=7)
     b, _, fb = _ride("60", duration=5.0, seed=7)
-    wall_clock = {"latency_us", "overruns"}  # the loop's own timing is measured, not simulated
+    wall_clock = {"latency_us", "overruns", "max_late_periods"}  # measured on the host clock, not simulated
     assert {k: v for k, v in a.items() if k not in wall_clock} == {k: v for k, v in b.items() if k not in wall_clock}
     assert fa == fb
 

@@ -10,21 +10,24 @@ from cli_runner import htv
 
 
 def test_ride_json_summary_has_the_documented_keys():
-    proc = htv("ride", "--duration", "5", "--fast", "--json", "--rider", "60", "--seed", "3")
-    assert proc.returncode == 0, proc.stderr
+    # --stop-time 0: no controlled stop; the motors are cut when the ride time is over (exit status 3)
+    proc = htv("ride", "--duration", "5", "--fast", "--json", "--rider", "60", "--seed", "3", "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr
     summary = json.loads(proc.stdout)
     for key in ("cycles", "duration_s", "max_abs_pitch_deg", "rms_pitch_deg", "yaw_rms_error_deg", "frames_bad",
-                "frames_lost", "faults"):
+                "frames_lost", "faults", "stop", "stop_cycles", "samples_duplicated", "samples_late",
+                "sequence_restarts", "max_late_periods"):
         assert key in summary
     assert summary["cycles"] == 1000 and summary["faults"] == []
+    assert (summary["stop"], summary["stop_cycles"]) == ("cut", 0)
 
 
 def test_ride_with_a_rider_file_and_settings(tmp_path):
     rider = tmp_path / "rider.toml"
     rider.write_text("mass = 72.0\nheight = 1.78\n")
     proc = htv("ride", "--duration", "3", "--fast", "--json", "--rider", str(rider), "--set", "pitch.omega_n=6",
-               "--rate", "250")
-    assert proc.returncode == 0, proc.stderr
+               "--rate", "250", "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr
     assert json.loads(proc.stdout)["cycles"] == 750
 
 
@@ -39,6 +42,7 @@ def test_ride_with_a_rider_file_and_settings(tmp_path):
     (("--config", "/nonexistent.toml"), "cannot read config /nonexistent.toml"),
     (("--duration", "-1"), "--duration must be between"),
     (("--rate", "5000"), "rate_hz must be <= 1000"),
+    (("--stop-time", "-1"), "--stop-time must be between 0 and 600 s"),
 ])
 def test_bad_input_is_one_line_with_status_2(args, message):
     proc = htv("ride", "--duration", "1", *args)  # each fails before any motor is armed
@@ -53,8 +57,8 @@ def test_sim_device_prints_the_pty_path_first_and_serves():
     try:
         path = dev.stdout.readline().strip()
         assert path.startswith("/dev/pts/")
-        proc = htv("ride", "--backend", f"serial:{path}", "--duration", "2", "--json")
-        assert proc.returncode == 0, proc.stderr
+        proc = htv("ride", "--backend", f"serial:{path}", "--duration", "2", "--json", "--stop-time", "0")
+        assert proc.returncode == 3, proc.stderr
         summary = json.loads(proc.stdout)
         assert summary["frames_bad"] == 0 and summary["cycles"] == 400
     finally:

@@ -18,8 +18,8 @@ from cli_runner import htv
 @pytest.fixture(scope="module")
 def ride_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("ride") / "ride.mcap"
-    proc = htv("ride", "--duration", "8", "--fast", "--out", str(path), "--json")
-    assert proc.returncode == 0, proc.stderr
+    proc = htv("ride", "--duration", "8", "--fast", "--out", str(path), "--json", "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr  # no controlled stop: cut when the ride time is over
     return path, json.loads(proc.stdout)
 
 
@@ -46,18 +46,62 @@ def test_inspect_summarises_the_log(ride_log):
     assert info["drops"] == 0 and isinstance(info["events"], list) and "overruns" in info
 
 
-def test_sigint_stops_the_motors_then_closes_the_log(tmp_path):
-    path = tmp_path / "interrupted.mcap"
+def interrupted_ride(path, signals, *args):
+    """A real-time ride sent ``signals`` (SIGINT / SIGTERM) 3 s in, 0.1 s apart; (exit status, summary, log)."""
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "ride", "--duration", "60", "--out", str(path),
-                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    summary = json.loads(out)
+    for sig in signals:
+        proc.send_signal(sig)
+        time.sleep(0.1)
+    out, err = proc.communicate(timeout=60)
+    assert err == "" or proc.returncode, err
+    return proc.returncode, json.loads(out), RideLog.open(path)
+
+
+def loop_events(log):
+    return [m["message"] for _, m in log.messages("/htv/events") if m["name"] == "loop"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_asks_for_a_controlled_stop_within_the_stop_time_then_closes_the_log(tmp_path, sig):
+    # the supervisor of this code does not answer the stop request yet: the stop runs its
+    # whole --stop-time (1 s = 200 cycles), the request logged on every one, then cuts
+    status, summary, log = interrupted_ride(tmp_path / "interrupted.mcap", [sig], "--stop-time", "1")
     assert summary["stopped_early"] and 100 < summary["cycles"] < 12000
-    log = RideLog.open(path)
     assert log.indexed and log.counts["/htv/sample"] == summary["cycles"]
+    requests = [m["stop_request"] for _, m in log.messages("/htv/sample")]
+    assert requests.count(2) == summary["stop_cycles"] == 200 and requests[-200:] == [2] * 200
+    events = loop_events(log)
+    assert any(e.startswith("ride end requested: operator stop") for e in events)
+    assert any(e.startswith("controlled stop cut short: not at rest and disarmed after 1 s") for e in events)
+    assert (summary["stop"], status) == ("cut", 3)
+
+
+def test_a_second_sigint_cuts_at_once(tmp_path):
+    status, summary, log = interrupted_ride(tmp_path / "cut.mcap", [signal.SIGINT, signal.SIGINT])
+    assert (summary["stop"], status) == ("cut", 3)
+    assert 0 < summary["stop_cycles"] < 200   # 0.1 s between the two signals, not the 15 s stop time
+    assert any(e.startswith("controlled stop cut short: a second stop request") for e in loop_events(log))
+
+
+def test_a_ride_that_ends_at_rest_and_disarmed_is_a_completed_stop_with_status_0(tmp_path):
+    # the tilt sensor disconnected from the start: the supervisor never arms, so the vehicle
+    # is at rest and disarmed when the ride time is over
+    path = tmp_path / "rest.mcap"
+    proc = htv("ride", "--duration", "2", "--fast", "--json", "--fault", "tilt:disconnect@0", "--out", str(path))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert (summary["stop"], summary["final_mode"]) == ("completed", "DISARMED")
+    log = RideLog.open(path)
+    assert [m["mode"] for _, m in log.messages("/htv/supervisor")][-1] != "RUNNING"
+    assert any(e.startswith("controlled stop complete: at rest and disarmed") for e in loop_events(log))
+
+
+def test_help_lists_the_exit_statuses():
+    out = htv("ride", "--help").stdout
+    for line in ("0  completed", "0  operator", "3  cut", "4  fallen", "5  link lost", "6  log error"):
+        assert line in out
 
 
 @pytest.mark.parametrize("out,extra,message", [
