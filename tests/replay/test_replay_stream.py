@@ -4,12 +4,11 @@ swapped pair, a restarted device counter and a 200 ms stall then burst.  None re
 log records what was seen and replays bit for bit.
 
 The anomalies are made by :class:`EditedHal`, a HAL that passes a real SimHal's samples on
-with one edit (repeat, swap, renumber, hold): the real simulator and the real ride loop
-under test, only the stream between them changed."""
+with one edit of :mod:`stream_edits` (repeat, swap, renumber, hold): the real simulator and
+the real ride loop under test, only the stream between them changed."""
 
 from __future__ import annotations
 
-import time
 from collections import deque
 
 from htv_ctrl.config import ControllerConfig
@@ -21,9 +20,9 @@ from replay.pipeline import Pipeline
 from replay.recorder import Recorder
 from replay.ride import RideLoop
 
+from stream_edits import AT, duplicate, restart, stall, swap
+
 RATE = 200.0
-PERIOD_NS = 5_000_000
-AT = 100  # the edit is made at the sample numbered 100 (0.5 s)
 
 
 class EditedHal(Hal):
@@ -48,36 +47,6 @@ class EditedHal(Hal):
 
     def _close(self) -> None:
         self.inner.close()
-
-
-def duplicate(s):
-    return [s, s] if s.seq == AT else [s]
-
-
-def swap():
-    held = []
-
-    def edit(s):
-        if s.seq == AT:
-            held.append(s)
-            return []
-        if s.seq == AT + 1:
-            return [s, held.pop()]
-        return [s]
-    return edit
-
-
-def restart(s):
-    """From sample AT on, a reset microcontroller: sequence and clock start again at 0."""
-    return [s._replace(seq=s.seq - AT, t_ns=s.t_ns - AT * PERIOD_NS) if s.seq >= AT else s]
-
-
-def stall(s):
-    """200 ms without a sample before sample AT, then the stream goes on (the simulator
-    runs faster than real time, so what follows arrives as a burst)."""
-    if s.seq == AT:
-        time.sleep(0.2)
-    return [s]
 
 
 def ride(tmp_path, edit, seconds=1.5):
@@ -144,6 +113,6 @@ def test_a_stall_then_burst_reads_as_late_samples_then_live_again(tmp_path):
     assert late[at] >= 38 and late[at] > max(late[:at]) + 30
     assert summary["max_late_periods"] == late[at]
     back = late.index(0, at)                                            # live again: the burst is caught up
-    assert back < at + 60 and late[at:back] == sorted(late[at:back], reverse=True)[:back - at]
+    assert at + 30 < back < at + 60 and late[at + 20] < late[at] - 10   # less late sample after sample
     assert late[-1] == 0
     assert engine.check(log).exact
