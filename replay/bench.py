@@ -76,7 +76,7 @@ def make_log(path, seconds: float = LOG_SECONDS, rate_hz: float = LOG_RATE_HZ) -
         recorder = Recorder(path, {"config": config, "devices": pipeline.devices, "scenario": scenario},
                             force=True, background=False, lossless=True)
         try:
-            return RideLoop(hal, pipeline, recorder).run(seconds)
+            return RideLoop(hal, pipeline, recorder, stop_timeout_s=0.0).run(seconds)  # a benchmark: no stop
         finally:
             recorder.close()
 

@@ -32,6 +32,7 @@ from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
 from htv_hw.sequence import classify
 from replay import logformat as lf
+from replay.integrity import Finding, findings
 from replay.logreader import ChannelMessages, RideLog, Truncation
 from replay.pipeline import ride_pipeline
 from replay.progress import progress
@@ -43,17 +44,20 @@ COMMAND_FIELDS: tuple[str, ...] = (
     "flags_left", "flags_right", "seq", "finite")
 _ESTIMATE_KEYS = ("theta", "omega", "gyro_bias", "nis", "delta", "delta_dot", "accel_compensation", "observer_torque")
 _REGULATOR_KEYS = ("kp_hat", "kd_hat", "k_robust", "s")
+_SENSORS = ("gyro", "tilt", "pot", "battery")
 #: every per-cycle value compared, in the order a first mismatch is looked for within a
-#: cycle: the command, then the filter's estimates (/htv/estimate) and the regulators'
-#: gains after Step 5 and switching functions (/htv/regulator)
+#: cycle: the command, then the filter's estimates (/htv/estimate), the regulators'
+#: gains after Step 5 and switching functions (/htv/regulator), and the device adapters'
+#: readings of the sample, each sensor's value and flags (/htv/measurements)
 FIELDS: tuple[str, ...] = (COMMAND_FIELDS + tuple(f"estimate.{key}" for key in _ESTIMATE_KEYS)
                            + tuple(f"regulator.{channel}.{key}" for channel in ("pitch", "yaw")
-                                   for key in _REGULATOR_KEYS))
+                                   for key in _REGULATOR_KEYS)
+                           + tuple(f"measurements.{sensor}.{key}" for sensor in _SENSORS for key in ("value", "flags")))
 #: event sources that are not the supervisor (the ride loop's overrun / stream-lost
 #: events and the recorder's own), left out of the comparison
 NON_SUPERVISOR_SOURCES = frozenset(("loop", "recorder"))
-_TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND, lf.TOPIC_SUPERVISOR,
-           lf.TOPIC_EVENTS)
+_TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND,
+           lf.TOPIC_SUPERVISOR, lf.TOPIC_EVENTS)
 
 Event = tuple[int, str, str]  # (level 0–5, name, message)
 
@@ -138,8 +142,9 @@ class CheckReport:
     values, counted per field and cycle), ``mismatched_fields`` {field: count},
     ``first_by_field`` {field: its first :class:`Mismatch`},
     ``max_abs_diff`` (the largest |logged − recomputed| over numeric fields; inf where
-    one side is NaN and the other not), ``first_mismatch`` (:class:`Mismatch` or None)
-    and ``truncated_at`` (where an unreadable log stopped, or None)."""
+    one side is NaN and the other not), ``first_mismatch`` (:class:`Mismatch` or None),
+    ``truncated_at`` (where an unreadable log stopped, or None) and ``findings``, what is
+    wrong with the logged inputs themselves (:mod:`replay.integrity`)."""
 
     path: str
     cycles: int
@@ -149,11 +154,12 @@ class CheckReport:
     max_abs_diff: float
     first_mismatch: Mismatch | None
     truncated_at: Truncation | None
+    findings: tuple[Finding, ...] = ()
 
     @property
     def exact(self) -> bool:
-        """Every compared value was equal."""
-        return self.mismatches == 0
+        """Every compared value was equal and the inputs passed every integrity check."""
+        return self.mismatches == 0 and not self.findings
 
     def to_dict(self) -> dict:
         """The JSON form ``htv replay --check --json`` prints."""
@@ -163,7 +169,7 @@ class CheckReport:
                 "first_by_field": {name: m.to_dict() for name, m in self.first_by_field.items()},
                 "max_abs_diff": _jsonable(self.max_abs_diff),
                 "first_mismatch": self.first_mismatch.to_dict() if self.first_mismatch else None,
-                "exact": self.exact,
+                "exact": self.exact, "findings": [f.to_dict() for f in self.findings],
                 "truncated_at": None if t is None else {"offset": t.offset, "log_time_ns": t.log_time_ns,
                                                         "reason": t.reason, "text": str(t)}}
 
@@ -195,6 +201,10 @@ def _regulator_row(m: dict) -> tuple:
     return _regulator_part(p) + _regulator_part(y)
 
 
+def _measurements_row(m: dict) -> tuple:
+    return tuple(x for sensor in _SENSORS for x in (m[sensor].get("value", math.nan), m[sensor]["flags"]))
+
+
 def _event_row(m: dict) -> Event | None:
     """A supervisor event as (level, name, message); None for one of :data:`NON_SUPERVISOR_SOURCES`."""
     if m["name"] in NON_SUPERVISOR_SOURCES:
@@ -203,8 +213,8 @@ def _event_row(m: dict) -> Event | None:
 
 
 #: the per-cycle channels read besides the sample, in the order the recorder writes them: what each message gives
-_ROW_OF = {lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS), lf.TOPIC_REGULATOR: _regulator_row,
-           lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS)}
+_ROW_OF = {lf.TOPIC_MEASUREMENTS: _measurements_row, lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS),
+           lf.TOPIC_REGULATOR: _regulator_row, lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS)}
 #: what a message of each channel read gives
 _READ_AS = {lf.TOPIC_SAMPLE: _sample_row, **_ROW_OF,
             lf.TOPIC_SUPERVISOR: itemgetter("mode", "reason", "flags"), lf.TOPIC_EVENTS: _event_row}
@@ -253,13 +263,8 @@ def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_posi
     """The first message out of cycle order (position, rank, text) of each per-cycle
     channel: the samples must be cycles 0, 1, 2, … and each other per-cycle message
     follow its cycle's sample, in channel order."""
-    problems = []
-    sequences = channels[lf.TOPIC_SAMPLE].sequences
-    if sequences != list(range(len(sequences))):
-        k = next(k for k, sequence in enumerate(sequences) if sequence != k)
-        problems.append((int(sample_positions[k]), _OUT_OF_ORDER,
-                         f"ride log {path} lacks cycles {k}–{sequences[k] - 1} (the recorder dropped them): an "
-                         "exact rerun needs every cycle"))
+    problems = [problem for topic in (lf.TOPIC_SAMPLE, *_ROW_OF)
+                if (problem := _cycle_problem(path, topic, channels[topic])) is not None]
     for topic in _ROW_OF:
         channel = channels[topic]
         cycle = np.searchsorted(sample_positions, channel.positions) - 1  # the last sample's before each
@@ -270,6 +275,30 @@ def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_posi
                              f"ride log {path}: a {topic} message of cycle {channel.sequences[j]} out of place "
                              f"(after the sample of cycle {cycle[j]})"))
     return problems
+
+
+def _cycle_problem(path: str, topic: str, channel: ChannelMessages) -> tuple | None:
+    """The first break (position, rank, text) in the cycle numbers 0, 1, 2, … of a
+    per-cycle channel's messages (their MCAP sequence numbers), named as what it is: a
+    duplicated message (or a second, different one for a cycle), two messages out of
+    order, or cycles the recorder dropped; None when there is none."""
+    sequences = channel.sequences
+    if sequences == list(range(len(sequences))):
+        return None
+    k = next(k for k, sequence in enumerate(sequences) if sequence != k)
+    cycle, times = sequences[k], channel.log_times
+    where = f"ride log {path}: the {topic} message of cycle {cycle} at log time {times[k]} ns"
+    if cycle < k:
+        j = sequences.index(cycle)
+        what = "a duplicated message" if channel.data[j] == channel.data[k] else "a second, different message"
+        text = f"{where} comes again after cycle {k - 1} ({what}; the first at log time {times[j]} ns)"
+    elif k in sequences[k + 1:]:
+        j = sequences.index(k, k + 1)
+        text = f"{where} comes before the one of cycle {k} at log time {times[j]} ns (messages out of order)"
+    else:
+        text = (f"ride log {path} lacks {topic} messages of cycles {k}–{cycle - 1} (the recorder dropped them): "
+                "an exact rerun needs every cycle")
+    return channel.positions[k], _OUT_OF_ORDER, text
 
 
 @contextmanager
@@ -334,7 +363,8 @@ def load_ride(log: RideLog) -> LoggedRide:
     *sample_columns, missed, late, stop = zip(*rows[lf.TOPIC_SAMPLE][:complete])
     ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
     ride.late_periods, ride.stop_requests = list(late), list(stop)
-    ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR)
+    ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
+                                                         lf.TOPIC_MEASUREMENTS)
                                     for column in zip(*rows[topic][:complete]))))
     return ride
 
@@ -409,12 +439,14 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
             state = with_logged_motion(state, logged_accel[k - 1], logged_torque[k - 1])
         out = output(state, sample, missed[k], late[k], stops[k])
         state = advance(state, out)
-        c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command
+        c, b, d, cmd, r = out.cycle, out.bridge, out.decision, out.command, out.readings
         p, y = state.controller.pitch, state.controller.yaw
         rows[k] = (c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right, c.duty_left,
                    c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right, cmd.seq,
                    c.finite, c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
-                   state.controller.accel, state.controller.observer.torque, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw)
+                   state.controller.accel, state.controller.observer.torque, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
+                   r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags, r.battery.value,
+                   r.battery.flags)
         modes[k] = d.mode.name
         fault_flags[k] = out.supervisor_state.faults
         if d.events:
@@ -484,8 +516,8 @@ class _Tally:
 def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     """Every recomputed value of :data:`FIELDS`, supervisor mode, mode-change record and
     event of ``result`` against the logged one in ``ride`` (``==``, NaN equal to NaN),
-    and the logged ``samples_missed`` against the sequence numbers; the
-    :class:`CheckReport`."""
+    and the logged ``samples_missed`` against the sequence numbers; the logged inputs'
+    integrity (:func:`replay.integrity.findings`); the :class:`CheckReport`."""
     n = ride.cycles
     if result.cycles != n:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {n}")
@@ -524,8 +556,9 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
         logged_events, recomputed_events = ride.events.get(k, []), result.events.get(k, [])
         if logged_events != recomputed_events:
             tally.add(k, "events", logged_events, recomputed_events, order + 3)
+    found = findings(ride.samples, round(1e9 / ride.config.rate_hz), ride.late_periods, ride.stop_requests)
     return CheckReport(ride.path, n, tally.count, tally.by_field, tally.first_by_field, tally.max_abs_diff,
-                       tally.first, ride.truncated_at)
+                       tally.first, ride.truncated_at, tuple(found))
 
 
 def check(log: RideLog, config=None, devices=None) -> CheckReport:

@@ -767,7 +767,7 @@ def simulate_ride(config: ControllerConfig, rider: str | Rider = "85", scenario:
         outputs.append(out)
         truth.append((s.t, s.pitch, s.speed, s.yaw - s.yaw_ref, s.lean))
 
-    summary = run_ride(SimHal(vehicle), loop, duration_s, record)
+    summary = run_ride(SimHal(vehicle), loop, duration_s, record, stop_timeout_s=0.0)  # a measurement: no stop
     if not outputs:
         raise IdentificationError("the simulated ride produced no cycles")
     return SimulatedRide(RideArrays.from_outputs(times, outputs, config.rate_hz),

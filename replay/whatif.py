@@ -11,7 +11,7 @@ vehicle's motion is the logged one and only what the pipeline makes of it change
 (largest |Δ| per field) and lists the supervisor's mode changes of both runs.
 :func:`write_whatif` writes an MCAP file for Foxglove: every channel of the source log
 unchanged under :data:`ORIGINAL_PREFIX` (``/original/htv/...``, message bytes copied) and
-the replayed estimate, regulator, command, supervisor and event channels under
+the replayed measurements, estimate, regulator, command, supervisor and event channels under
 :data:`REPLAYED_PREFIX` (``/replayed/htv/...``, the schemas of
 :mod:`replay.logformat`), with the original and the replayed configuration in its
 metadata (:data:`META_ORIGINAL_CONFIG`, :data:`META_REPLAYED_CONFIG`, :data:`META_WHATIF`).
@@ -37,8 +37,8 @@ from replay.logreader import RideLog
 ORIGINAL_PREFIX = "/original"
 #: topic prefix of the replayed channels in a what-if file
 REPLAYED_PREFIX = "/replayed"
-#: the channels a what-if replay recomputes (the sample, measurements and timing are the logged ones)
-REPLAYED_TOPICS: tuple[str, ...] = (lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND,
+#: the channels a what-if replay recomputes (the sample and timing are the logged ones)
+REPLAYED_TOPICS: tuple[str, ...] = (lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND,
                                     lf.TOPIC_SUPERVISOR, lf.TOPIC_EVENTS)
 #: metadata records of a what-if file: the two configurations ({"json", "toml"}) and the run
 META_ORIGINAL_CONFIG = "htv.whatif.original_config"
@@ -47,7 +47,8 @@ META_WHATIF = "htv.whatif"            # source (path), settings (JSON list), cyc
 #: the commands compared by :func:`compare_commands`: torques [N·m] and the duties handed to the HAL [1]
 COMPARED_FIELDS: tuple[str, ...] = ("c_theta", "c_delta", "duty_left", "duty_right")
 #: the FIELDS prefix of each per-cycle channel ("" = a field of /htv/command)
-_TOPIC_OF_PREFIX = {"": lf.TOPIC_COMMAND, "estimate": lf.TOPIC_ESTIMATE, "regulator": lf.TOPIC_REGULATOR}
+_TOPIC_OF_PREFIX = {"": lf.TOPIC_COMMAND, "estimate": lf.TOPIC_ESTIMATE, "regulator": lf.TOPIC_REGULATOR,
+                    "measurements": lf.TOPIC_MEASUREMENTS}
 
 
 def whatif_config(config, settings: list[str], filter_kind: str | None = None):
@@ -90,8 +91,8 @@ _PLACEMENTS = tuple(_placement(name) for name in FIELDS)
 
 
 def cycle_messages(result: ReplayResult, k: int) -> dict[str, dict]:
-    """{topic: message dict} of the per-cycle channels (/htv/estimate, /htv/regulator,
-    /htv/command) of cycle ``k`` of ``result``, in the layout of :mod:`replay.logformat`."""
+    """{topic: message dict} of the per-cycle channels (/htv/measurements, /htv/estimate,
+    /htv/regulator, /htv/command) of cycle ``k`` of ``result``, in the layout of :mod:`replay.logformat`."""
     messages: dict[str, dict] = {}
     values = result.values
     for name, (topic, path) in zip(FIELDS, _PLACEMENTS):

@@ -14,8 +14,9 @@ from cli_runner import htv  # noqa: E402
 def sim_ride_log(tmp_path_factory):
     """A 5 s recorded ride on the simulated vehicle (simulated time), made once per run."""
     path = tmp_path_factory.mktemp("sim_ride") / "ride.mcap"
-    proc = htv("ride", "--duration", "5", "--fast", "--out", str(path), "--force")
-    assert proc.returncode == 0, proc.stderr
+    # --stop-time 0: the ride ends when its time is over, the motors cut (exit status 3), no controlled stop
+    proc = htv("ride", "--duration", "5", "--fast", "--out", str(path), "--force", "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr
     return path
 
 
@@ -32,7 +33,7 @@ def excited_ride_log(tmp_path_factory):
 
     path = tmp_path_factory.mktemp("excited_ride") / "ride.mcap"
     proc = htv("ride", "--duration", "30.5", "--fast", "--seed", "1", "--excite", "--excite-window", "8", "30",
-               "--excite-seed", "3", "--out", str(path), "--force", "--json")
-    assert proc.returncode == 0, proc.stderr
+               "--excite-seed", "3", "--out", str(path), "--force", "--json", "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr  # cut when the ride time is over
     assert json.loads(proc.stdout)["excitation"] == EXCITED_RIDE
     return path

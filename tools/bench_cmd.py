@@ -87,7 +87,7 @@ def run_loop(args: argparse.Namespace) -> int:
             recorder = Recorder(path, {"config": config, "devices": pipeline.devices,
                                        "scenario": {"backend": "sim", "bench": "loop"}}, force=bool(args.out))
             try:
-                summary = RideLoop(hal, pipeline, recorder).run(args.cycles / config.rate_hz)
+                summary = RideLoop(hal, pipeline, recorder, stop_timeout_s=0.0).run(args.cycles / config.rate_hz)
             finally:
                 recorder.close()
         size = os.path.getsize(path)

@@ -70,6 +70,8 @@ def _number(x) -> str:
 _UNITS = {"c_theta": " N*m", "c_delta": " N*m"}
 #: the mode changes a what-if prints per run
 _MODES_SHOWN = 8
+#: the integrity findings --check prints
+_FINDINGS_SHOWN = 10
 
 
 def _print_whatif(w: dict) -> None:
@@ -98,13 +100,18 @@ def _print_check(r: dict) -> None:
     print(f"time: load {timing['load_s']:.3f} s, pipeline {timing['replay_s']:.3f} s, "
           f"compare {timing['compare_s']:.3f} s ({timing['speedup']:.0f}x real time)")
     first = r["first_mismatch"]
-    if first is None:
-        print("exact: every command and supervisor decision equals the logged one")
-    else:
+    if first is None and not r["findings"]:
+        print("exact: every command, estimate, measurement and supervisor decision equals the logged one, "
+              "and the logged samples are consistent")
+    elif first is not None:
         fields = ", ".join(f"{name} {count}" for name, count in r["mismatched_fields"].items())
         print(f"MISMATCH at cycle {first['cycle']} (t {first['t_ns'] / 1e9:.3f} s), field {first['field']}: "
               f"logged {_value(first['logged'])}, recomputed {_value(first['recomputed'])}")
         print(f"differing values per field: {fields}")
+    for finding in r["findings"][:_FINDINGS_SHOWN]:
+        print(f"INTEGRITY ({finding['kind']}) {finding['text']}")
+    if len(r["findings"]) > _FINDINGS_SHOWN:
+        print(f"and {len(r['findings']) - _FINDINGS_SHOWN} more integrity findings (--json lists them all)")
 
 
 def _whatif_part(r: dict) -> dict | None:
@@ -137,9 +144,12 @@ def _summary_line(r: dict) -> str:
     parts = []
     if "mismatches" in r:
         first = r["first_mismatch"]
-        parts.append(f"{r['cycles']} cycles, exact" if first is None else
+        parts.append(f"{r['cycles']} cycles, exact" if first is None and not r["findings"] else
+                     f"{r['cycles']} cycles, {r['mismatches']} mismatches" if first is None else
                      f"{r['cycles']} cycles, {r['mismatches']} mismatches (first at cycle {first['cycle']}, field "
                      f"{first['field']}), largest difference {_number(r['max_abs_diff'])}")
+        if r["findings"]:
+            parts.append(f"{len(r['findings'])} integrity findings (first: {r['findings'][0]['text']})")
     w = _whatif_part(r)
     if w is not None:
         if "mismatches" not in r:

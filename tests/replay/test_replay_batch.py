@@ -27,8 +27,8 @@ def fleet(sim_ride_log, tmp_path_factory):
     cycles = {str(sim_ride_log): 1000}
     for name, options in (("light", ("--rider", "60")), ("stand", ("--scenario", "stand"))):
         path = d / f"{name}.mcap"
-        proc = htv("ride", "--duration", "2", "--fast", "--out", str(path), "--json", *options)
-        assert proc.returncode == 0, proc.stderr
+        proc = htv("ride", "--duration", "2", "--fast", "--out", str(path), "--json", "--stop-time", "0", *options)
+        assert proc.returncode == 3, proc.stderr  # cut when the ride time is over
         cycles[str(path)] = json.loads(proc.stdout)["cycles"]
     corrupt = d / "corrupt.mcap"
     corrupt.write_bytes(b"\0" * 8 + sim_ride_log.read_bytes()[8:])

@@ -11,8 +11,9 @@ from cli_runner import htv
 from log_rewrite import rewrite
 
 
-def ride(path, *options, duration="5", status=0):
-    proc = htv("ride", "--duration", duration, "--out", str(path), "--json", *options)
+def ride(path, *options, duration="5", status=3):
+    """A recorded ride ending when its time is over (--stop-time 0: motors cut, exit status 3)."""
+    proc = htv("ride", "--duration", duration, "--out", str(path), "--json", "--stop-time", "0", *options)
     assert proc.returncode == status, proc.stderr
     return json.loads(proc.stdout)
 
@@ -24,7 +25,7 @@ def logs(tmp_path_factory):
     return {"kalman85": (d / "k85.mcap", ride(d / "k85.mcap", "--fast")),
             "kalman60": (d / "k60.mcap", ride(d / "k60.mcap", "--fast", "--rider", "60")),
             # the first-order filters fall on the sim (exit status 1): the fall is replayed too
-            "lpf": (d / "lpf.mcap", ride(d / "lpf.mcap", "--fast", "--filter", "lpf", status=1))}
+            "lpf": (d / "lpf.mcap", ride(d / "lpf.mcap", "--fast", "--filter", "lpf", status=4))}
 
 
 @pytest.mark.parametrize("name", ["kalman85", "kalman60", "lpf"])
@@ -109,7 +110,7 @@ def test_a_log_with_dropped_cycles_is_refused(logs, tmp_path):
     holed = tmp_path / "holed.mcap"
     rewrite(path, holed, message=lambda topic, seq, data: None if seq == 100 and topic != logformat.TOPIC_EVENTS
             and topic != logformat.TOPIC_SUPERVISOR else data)
-    bad(htv("replay", str(holed), "--check"), "lacks cycles 100–100")
+    bad(htv("replay", str(holed), "--check"), "lacks /htv/sample messages of cycles 100–100")
 
 
 def test_not_an_mcap_file_and_a_missing_file_are_refused(tmp_path):

@@ -16,8 +16,8 @@ def fleet(sim_ride_log, tmp_path_factory):
     a ride log, a 2 s ride standing still."""
     d = tmp_path_factory.mktemp("cli_fleet")
     for name, options in (("light", ("--rider", "60")), ("stand", ("--scenario", "stand"))):
-        proc = htv("ride", "--duration", "2", "--fast", "--out", str(d / f"{name}.mcap"), *options)
-        assert proc.returncode == 0, proc.stderr
+        proc = htv("ride", "--duration", "2", "--fast", "--out", str(d / f"{name}.mcap"), "--stop-time", "0", *options)
+        assert proc.returncode == 3, proc.stderr  # cut when the ride time is over
     (d / "corrupt.mcap").write_bytes(b"\0" * 8 + sim_ride_log.read_bytes()[8:])  # magic bytes destroyed
     return [str(sim_ride_log), str(d / "light.mcap"), str(d / "corrupt.mcap"), str(d / "stand.mcap")]
 

@@ -34,8 +34,9 @@ def test_tune_writes_a_configuration_no_worse_than_the_original(tuned):
 def test_the_tuned_configuration_rides_the_simulated_vehicle(tuned):
     _, toml, _, _ = tuned
     for rider in ("85", "60"):
-        proc = htv("ride", "--config", str(toml), "--duration", "5", "--fast", "--rider", rider, "--json")
-        assert proc.returncode == 0, proc.stderr
+        proc = htv("ride", "--config", str(toml), "--duration", "5", "--fast", "--rider", rider, "--json",
+                   "--stop-time", "0")
+        assert proc.returncode == 3, proc.stderr  # cut when the ride time is over
         summary = json.loads(proc.stdout)
         assert summary["faults"] == [] and summary["final_mode"] == "RUNNING"
 
