@@ -67,7 +67,8 @@ class LoggedRide:
     """What a ride log holds for a rerun, cycle by cycle (index = cycle since the
     recorder started): the raw ``samples`` and the ride loop's other pipeline inputs
     ``samples_missed``, ``late_periods`` and ``stop_requests`` as logged (the last two 0 in
-    logs older than them); the logged
+    logs older than them); ``intact`` (each sample message matches its checksum, or
+    has none); the logged
     values of :data:`FIELDS` (``values[field][cycle]``); ``supervisor`` {cycle: (mode, reason,
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
@@ -81,6 +82,7 @@ class LoggedRide:
     samples_missed: list[int] = field(default_factory=list)
     late_periods: list[int] = field(default_factory=list)
     stop_requests: list[int] = field(default_factory=list)
+    intact: list[bool] = field(default_factory=list)
     values: dict[str, tuple] = field(default_factory=dict)
     supervisor: dict[int, tuple[str, str, int]] = field(default_factory=dict)
     events: dict[int, list[Event]] = field(default_factory=dict)
@@ -192,7 +194,11 @@ _sample_part = itemgetter(*_SAMPLE_KEYS)
 
 
 def _sample_row(m: dict) -> tuple:
-    return _sample_part(m) + tuple(m.get(key, 0) for key in _OPTIONAL_SAMPLE_KEYS)
+    """The sample's fields, samples_missed, the optional inputs, and whether the
+    message matches its checksum (True where it has none)."""
+    crc = m.get("crc")
+    return _sample_part(m) + tuple(m.get(key, 0) for key in _OPTIONAL_SAMPLE_KEYS) + (
+        crc is None or crc == lf.sample_checksum(m),)
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
@@ -261,10 +267,12 @@ def _rows(path: str, topic: str, channel: ChannelMessages) -> tuple[list, tuple 
 
 def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_positions: np.ndarray) -> list[tuple]:
     """The first message out of cycle order (position, rank, text) of each per-cycle
-    channel: the samples must be cycles 0, 1, 2, … and each other per-cycle message
-    follow its cycle's sample, in channel order."""
+    channel: each channel's messages must be cycles 0, 1, 2, … (:func:`_cycle_problem`)
+    and each other per-cycle message follow its cycle's sample, in channel order."""
     problems = [problem for topic in (lf.TOPIC_SAMPLE, *_ROW_OF)
                 if (problem := _cycle_problem(path, topic, channels[topic])) is not None]
+    if problems:  # a broken cycle sequence puts every message after it out of place: name the break itself
+        return problems
     for topic in _ROW_OF:
         channel = channels[topic]
         cycle = np.searchsorted(sample_positions, channel.positions) - 1  # the last sample's before each
@@ -360,9 +368,9 @@ def load_ride(log: RideLog) -> LoggedRide:
     if complete == 0:
         where = f" ({ride.truncated_at})" if ride.truncated_at else ""
         raise LogFormatError(f"ride log {path} holds no complete cycle to replay{where}")
-    *sample_columns, missed, late, stop = zip(*rows[lf.TOPIC_SAMPLE][:complete])
+    *sample_columns, missed, late, stop, intact = zip(*rows[lf.TOPIC_SAMPLE][:complete])
     ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
-    ride.late_periods, ride.stop_requests = list(late), list(stop)
+    ride.late_periods, ride.stop_requests, ride.intact = list(late), list(stop), list(intact)
     ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
                                                          lf.TOPIC_MEASUREMENTS)
                                     for column in zip(*rows[topic][:complete]))))
@@ -556,7 +564,8 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
         logged_events, recomputed_events = ride.events.get(k, []), result.events.get(k, [])
         if logged_events != recomputed_events:
             tally.add(k, "events", logged_events, recomputed_events, order + 3)
-    found = findings(ride.samples, round(1e9 / ride.config.rate_hz), ride.late_periods, ride.stop_requests)
+    found = findings(ride.samples, round(1e9 / ride.config.rate_hz), ride.late_periods, ride.stop_requests,
+                     ride.intact)
     return CheckReport(ride.path, n, tally.count, tally.by_field, tally.first_by_field, tally.max_abs_diff,
                        tally.first, ride.truncated_at, tuple(found))
 

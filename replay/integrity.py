@@ -6,6 +6,9 @@ that was edited to something the pipeline ignores (a timestamp; the counts of a 
 already marked failed are caught by the measurements, :mod:`replay.engine`).  So every
 logged sample is also checked against what the ride loop can have logged:
 
+- **checksum** — each /htv/sample message carries the CRC-32 of its fields as recorded
+  (:func:`replay.logformat.sample_checksum`; logs before it have none): an edit or damage
+  after recording no longer matches;
 - **sequence** — by the rule of :mod:`htv_hw.sequence`: a sample that repeats the previous
   cycle's number or lies just behind it is one the ride loop drops, never logs as a
   cycle (the ``samples_missed`` it logged are compared with the rule's by the engine);
@@ -38,7 +41,7 @@ _STOP_REQUESTS = frozenset(int(r) for r in StopRequest)
 
 class Finding(NamedTuple):
     """Something wrong with the logged inputs of ``cycle`` (sample time ``t_ns`` [ns]):
-    ``kind`` (sequence, timestamp, status, input) and ``text``, one line."""
+    ``kind`` (checksum, sequence, timestamp, status, input) and ``text``, one line."""
 
     cycle: int
     t_ns: int
@@ -50,10 +53,11 @@ class Finding(NamedTuple):
         return self._asdict()
 
 
-def findings(samples: list[Sample], period_ns: int, late_periods: list[int],
-             stop_requests: list[int]) -> list[Finding]:
+def findings(samples: list[Sample], period_ns: int, late_periods: list[int], stop_requests: list[int],
+             intact: list[bool]) -> list[Finding]:
     """Every integrity finding of the logged ``samples`` (sample period ``period_ns``
-    [ns]) and the loop's logged inputs, in cycle order (module docstring)."""
+    [ns]), the loop's logged inputs and whether each sample message matched its
+    checksum (``intact``), in cycle order (module docstring)."""
     found: list[Finding] = []
     sequence = SequenceTracker()
     tolerance = period_ns * TIMESTAMP_TOLERANCE
@@ -65,6 +69,8 @@ def findings(samples: list[Sample], period_ns: int, late_periods: list[int],
         def add(kind: str, text: str) -> None:
             found.append(Finding(k, s.t_ns, kind, f"cycle {k}: {text}"))
 
+        if not intact[k]:
+            add("checksum", "the sample message does not match its checksum (crc): changed after it was recorded")
         if not c.accepted:
             how = "repeats" if c.step is Step.DUPLICATE else "is just behind"
             add("sequence", f"sample seq {s.seq} {how} the last accepted one ({last}): the ride loop drops "

@@ -24,7 +24,9 @@ from __future__ import annotations
 import enum
 import json
 import math
+import struct
 import subprocess
+import zlib
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -164,8 +166,21 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
     "stop_request": _integer("the ride loop's stop request passed to Pipeline.output [1]: 0 none, 1 ride time "
                              "over, 2 operator (Ctrl-C / SIGTERM) (optional, read as 0)", 0),
     "samples_dropped": _integer("samples the ride loop received before this one and dropped by the sequence rule: "
-                                "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0)},
-    optional=("late_periods", "stop_request", "samples_dropped"))
+                                "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0),
+    "crc": _integer("CRC-32 of this message's other fields as recorded (sample_checksum): an edit or damage after "
+                    "recording no longer matches it (optional: absent in older logs, then not checked)", 0)},
+    optional=("late_periods", "stop_request", "samples_dropped", "crc"))
+
+#: the /htv/sample fields :func:`sample_checksum` covers, in order
+CHECKSUM_FIELDS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed", "late_periods",
+                   "stop_request", "samples_dropped")
+_CHECKSUMMED = struct.Struct("<" + "q" * len(CHECKSUM_FIELDS))
+
+
+def sample_checksum(message: dict) -> int:
+    """The ``crc`` of a /htv/sample message: CRC-32 (zlib) of its :data:`CHECKSUM_FIELDS`
+    as little-endian int64, a missing optional field as 0."""
+    return zlib.crc32(_CHECKSUMMED.pack(*(message.get(name, 0) for name in CHECKSUM_FIELDS)))
 
 _MEASUREMENTS = _message_schema("htv.Measurements", "the sample's counts converted to SI with plausibility flags", {
     "gyro": _reading("gyro pitch rate ωP", "rad/s"),

@@ -540,12 +540,14 @@ class _FileSink:
 
 
 def _cycle_messages(r) -> tuple:
-    """The channel messages of one cycle record, as (topic, message dict) pairs."""
+    """The channel messages of one cycle record, as (topic, message dict) pairs; the
+    sample's with its checksum (:func:`replay.logformat.sample_checksum`)."""
+    sample = {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
+              "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
+              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped}
+    sample["crc"] = lf.sample_checksum(sample)
     return (
-        (lf.TOPIC_SAMPLE, {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
-                           "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
-                           "late_periods": r.late_periods, "stop_request": r.stop_request,
-                           "samples_dropped": r.samples_dropped}),
+        (lf.TOPIC_SAMPLE, sample),
         (lf.TOPIC_MEASUREMENTS, {"gyro": {"value": r.gyro_value, "flags": r.gyro_flags},
                                  "tilt": {"value": r.tilt_value, "flags": r.tilt_flags},
                                  "pot": {"value": r.pot_value, "flags": r.pot_flags},
