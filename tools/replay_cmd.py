@@ -1,12 +1,15 @@
 """Replay a ride log through the exact pipeline: ``htv replay RIDE.mcap --check``, or what if.
 
 ``--check`` rebuilds the pipeline from the configuration stored in the log, feeds it the
-logged raw samples and compares every recomputed command, estimate, gain and supervisor
-decision with the logged one, bit for bit.  It prints the cycles compared and the
-largest difference; exit status 0 on an exact match, 1 on any mismatch (naming the first
-cycle and field that differ), 2 for a log that cannot be read — a truncated one is still
+logged raw samples and loop inputs and compares every recomputed command, estimate, gain,
+measurement and supervisor decision with the logged one, bit for bit, and checks the
+logged samples' integrity (checksum, sequence numbers, timestamps, status bits:
+:mod:`replay.integrity`, one ``INTEGRITY`` line per finding).  It prints the cycles
+compared and the largest difference; exit status 0 on an exact match, 1 on any mismatch
+or finding (naming the first cycle and field that differ), 2 for a log that cannot be
+read (a duplicated or reordered message is named as such) — a truncated one is still
 replayed up to its last complete cycle and the line says where it stopped.  ``--json``
-prints one object (cycles, mismatches, max_abs_diff, first_mismatch, timing, …).
+prints one object (cycles, mismatches, max_abs_diff, first_mismatch, findings, timing, …).
 
 What-if: ``--set KEY=VALUE`` (repeatable, any configuration key, validated) and
 ``--filter kalman|lpf`` rerun the log open-loop with the changed configuration and print,

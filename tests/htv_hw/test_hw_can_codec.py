@@ -236,27 +236,17 @@ def test_repeated_frame_is_dropped_and_conflicting_halves_discarded():
     assert out == [] and assembler.stats.frames_bad == 2 and assembler.pending == 1
 
 
-def test_a_repeated_sample_is_delivered_and_counted_as_a_duplicate_not_as_loss():
-    (s,) = stream([5])
-    out, assembler = assemble(frames_of([s, s]))
-    assert out == [s, s]
-    stats = assembler.stats
-    assert (stats.frames_bad, stats.frames_lost, stats.duplicates, stats.late) == (0, 0, 1, 0)
-
-
-def test_a_swapped_pair_counts_one_gap_and_one_late_sample():
-    sent = stream([10, 12, 11, 13])
+@pytest.mark.parametrize("seqs, counts", [
+    ([5, 5], (0, 1, 0, 0)),                  # a repeated sample: a duplicate, not loss
+    ([10, 12, 11, 13], (1, 0, 1, 0)),        # a swapped pair: one gap, then one late sample
+    ([5000, 5001, 0, 1], (0, 0, 0, 1)),      # a backward jump: a restart, not loss
+])
+def test_every_assembled_sample_is_delivered_and_counted_by_the_sequence_rule(seqs, counts):
+    sent = stream(seqs)
     out, assembler = assemble(frames_of(sent))
     assert out == sent
-    stats = assembler.stats
-    assert (stats.frames_lost, stats.late, stats.duplicates, stats.restarts) == (1, 1, 0, 0)
-
-
-def test_backward_jump_is_a_restart_not_loss():
-    sent = stream([5000, 5001, 0, 1])
-    out, assembler = assemble(frames_of(sent))
-    assert out == sent
-    assert (assembler.stats.frames_lost, assembler.stats.restarts) == (0, 1)
+    s = assembler.stats
+    assert (s.frames_lost, s.duplicates, s.late, s.restarts) == counts and s.frames_bad == 0
 
 
 def test_bad_frames_are_counted_and_foreign_ones_ignored():

@@ -91,31 +91,31 @@ def test_an_implausible_sample_status_is_found(source, tmp_path, status, found):
     assert found in report.findings[0].text and "\n" not in report.findings[0].text
 
 
+def with_sample_field(source, tmp_path, field, value):
+    """The check of ``source`` with the sample of cycle EDITED's ``field`` set to
+    ``value(logged ride)`` (its checksum made to match)."""
+    ride = engine.load_ride(RideLog.open(source))
+
+    def change(m):
+        m[field] = value(ride)
+    return engine.check(edited(source, tmp_path, lf.TOPIC_SAMPLE, EDITED, change, crc=True))
+
+
 def test_a_changed_sample_timestamp_is_found_at_its_cycle_and_the_next(source, tmp_path):
-    def later(m):
-        m["t_ns"] += 1_000_000
-    report = engine.check(edited(source, tmp_path, lf.TOPIC_SAMPLE, EDITED, later, crc=True))
+    report = with_sample_field(source, tmp_path, "t_ns", lambda ride: ride.samples[EDITED].t_ns + 1_000_000)
     assert [(f.cycle, f.kind) for f in report.findings] == [(EDITED, "timestamp"), (EDITED + 1, "timestamp")]
     assert "is 6000000 ns after the previous sample's, not the 5000000 ns of its sequence step" in \
         report.findings[0].text
 
 
 def test_a_sample_timestamp_not_increasing_is_found(source, tmp_path):
-    ride = engine.load_ride(RideLog.open(source))
-
-    def back(m):
-        m["t_ns"] = ride.samples[EDITED - 1].t_ns
-    report = engine.check(edited(source, tmp_path, lf.TOPIC_SAMPLE, EDITED, back, crc=True))
-    assert f"cycle {EDITED}: sample t_ns {ride.samples[EDITED - 1].t_ns} is not after the previous sample's" in \
+    report = with_sample_field(source, tmp_path, "t_ns", lambda ride: ride.samples[EDITED - 1].t_ns)
+    assert f"cycle {EDITED}: sample t_ns {EDITED * 5_000_000} is not after the previous sample's" in \
         report.findings[0].text
 
 
 def test_a_logged_sequence_number_the_loop_would_have_dropped_is_found(source, tmp_path):
-    ride = engine.load_ride(RideLog.open(source))
-
-    def repeat(m):
-        m["seq"] = ride.samples[EDITED - 1].seq
-    report = engine.check(edited(source, tmp_path, lf.TOPIC_SAMPLE, EDITED, repeat, crc=True))
+    report = with_sample_field(source, tmp_path, "seq", lambda ride: ride.samples[EDITED - 1].seq)
     assert any(f.kind == "sequence" and f.cycle == EDITED and "repeats the last accepted one" in f.text
                for f in report.findings)
 

@@ -68,6 +68,11 @@ def timing_of(i: int, sample: Sample, period_ns: int) -> CycleTiming:
     return CycleTiming(arrival, arrival + 40_000 + (i % 7) * 1_000, period_ns if i else 0, i % 97 == 96)
 
 
+def loop_inputs(i: int) -> tuple[int, int, int]:
+    """The late_periods, stop_request and samples_dropped recorded with cycle ``i``."""
+    return i % 4, i % 3, i % 2
+
+
 def record_cycles(recorder: Recorder, pipeline: Pipeline, samples, missed: dict[int, int] | None = None) -> list:
     """Run the pipeline over ``samples``, recording each cycle; ``missed`` gives the
     samples_missed of some cycles (by index).  (sample, out, state, timing, missed) per cycle."""
@@ -77,10 +82,11 @@ def record_cycles(recorder: Recorder, pipeline: Pipeline, samples, missed: dict[
         if state is None:
             state = pipeline.initial_state(sample)
         samples_missed = (missed or {}).get(i, 0)
-        out = pipeline.output(state, sample, samples_missed)
+        late, stop, dropped = loop_inputs(i)
+        out = pipeline.output(state, sample, samples_missed, late, stop)
         state = pipeline.advance(state, out)
         timing = timing_of(i, sample, period_ns)
-        recorder.record_cycle(sample.t_ns, sample, out, timing, state, samples_missed)
+        recorder.record_cycle(sample.t_ns, sample, out, timing, state, samples_missed, late, stop, dropped)
         cycles.append((sample, out, state, timing, samples_missed))
     return cycles
 
@@ -130,10 +136,12 @@ def record_forever(path) -> None:
 def expected_messages(sample, out, state, timing, missed, cycle: int) -> dict:
     r, c, b = out.readings, out.cycle, out.bridge
     p, y = state.controller.pitch, state.controller.yaw
+    late, stop, dropped = loop_inputs(cycle)
+    logged_sample = {"t_ns": sample.t_ns, "seq": sample.seq, "gyro": sample.gyro, "tilt": sample.tilt,
+                     "pot": sample.pot, "battery": sample.battery, "status": sample.status, "samples_missed": missed,
+                     "late_periods": late, "stop_request": stop, "samples_dropped": dropped}
     return {
-        lf.TOPIC_SAMPLE: {"t_ns": sample.t_ns, "seq": sample.seq, "gyro": sample.gyro, "tilt": sample.tilt,
-                          "pot": sample.pot, "battery": sample.battery, "status": sample.status,
-                          "samples_missed": missed},
+        lf.TOPIC_SAMPLE: {**logged_sample, "crc": lf.sample_checksum(logged_sample)},
         lf.TOPIC_MEASUREMENTS: {name: {"value": getattr(r, name).value, "flags": getattr(r, name).flags}
                                 for name in ("gyro", "tilt", "pot", "battery")},
         lf.TOPIC_ESTIMATE: {"theta": c.theta, "omega": c.omega, "gyro_bias": c.gyro_bias, "nis": c.nis,
