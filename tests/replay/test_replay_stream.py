@@ -15,7 +15,7 @@ from htv_ctrl.config import ControllerConfig
 from htv_hw.hal import Hal, PwmCommand, Sample, open_hal
 from replay import engine
 from replay import logformat as lf
-from replay.logreader import RideLog
+from replay.logreader import RideLog, summarize
 from replay.pipeline import Pipeline
 from replay.recorder import Recorder
 from replay.ride import RideLoop
@@ -78,6 +78,8 @@ def test_a_duplicated_sample_is_dropped_and_counted_not_65535_missed(tmp_path):
     assert [(m["seq"], m["samples_dropped"]) for m in dropped] == [(AT + 1, 1)]
     assert any(f"sample seq {AT} dropped: a duplicate of the last accepted one ({AT})" in e
                for e in loop_events(log))
+    gaps = summarize(log)["gaps"]                                     # htv inspect: the same rule
+    assert (gaps["missing_seq"], gaps["samples_dropped"], gaps["out_of_sequence"]) == (0, 1, 0)
     assert engine.check(log).exact
 
 
@@ -101,6 +103,7 @@ def test_a_restarted_device_counter_is_a_restart_not_a_gap(tmp_path):
     # the device clock restarted too (0.5 s back): the lateness measurement starts again, not 100 periods late
     assert samples[at + 1]["late_periods"] == 0 and max(m["late_periods"] for m in samples) < 20
     assert any(f"sample sequence restarted: {AT - 1} -> 0" in e for e in loop_events(log))
+    assert summarize(log)["gaps"]["sequence_restarts"] == 1 and summarize(log)["gaps"]["missing_seq"] == 0
     assert engine.check(log).exact
 
 

@@ -44,6 +44,11 @@ def test_inspect_summarises_the_log(ride_log):
     assert info["duration_s"] == pytest.approx(8.0, abs=0.01)
     assert info["channels"]["/htv/command"] == 1600 and info["format_version"] == logformat.FORMAT_VERSION
     assert info["drops"] == 0 and isinstance(info["events"], list) and "overruns" in info
+    gaps = info["gaps"]
+    assert (gaps["missing_seq"], gaps["sequence_restarts"], gaps["out_of_sequence"], gaps["samples_dropped"]) == \
+        (0, 0, 0, 0) and gaps["max_late_periods"] == summary["max_late_periods"]
+    text = htv("inspect", str(path)).stdout
+    assert "0 missing sequence numbers, 0 restarts, 0 dropped by the ride loop (duplicates, late)" in text
 
 
 def interrupted_ride(path, signals, *args):
