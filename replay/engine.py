@@ -1,20 +1,22 @@
 """The replay engine: rerun a ride log through the exact pipeline and check it bit for bit.
 
 A ride log holds every input the pipeline had (the raw samples and the ``samples_missed``,
-``late_periods`` and ``stop_request`` the ride loop passed with each, :mod:`replay.ride`) and the configuration it was built
-from (ControllerConfig and DeviceSet in the log's metadata).  :func:`load_ride` reads
-those inputs and the logged outputs — the ``/htv/command``, ``/htv/estimate`` and ``/htv/regulator`` messages of
-every cycle, the
-supervisor's mode changes (``/htv/supervisor``) and its events (``/htv/events``, those
-not raised by the ride loop or the recorder) — in one pass over the file.
-:func:`replay` builds :class:`~replay.pipeline.Pipeline` from the logged (or a given)
-configuration and runs every sample through it in order, exactly as
+``late_periods`` and ``stop_request`` the ride loop passed with each, :mod:`replay.ride`)
+and the configuration it was built from (ControllerConfig and DeviceSet in the log's
+metadata).  :func:`load_ride` reads those inputs and the logged outputs — the
+``/htv/command``, ``/htv/estimate``, ``/htv/regulator`` and ``/htv/measurements``
+messages of every cycle, the supervisor's mode changes (``/htv/supervisor``) and its
+events (``/htv/events``, those not raised by the ride loop or the recorder) — in one pass
+over the file.  :func:`replay` builds :class:`~replay.pipeline.Pipeline` from the logged
+(or a given) configuration and runs every sample through it in order, exactly as
 :meth:`replay.ride.RideLoop.run` does; :func:`compare` sets the recomputed values against
-the logged ones with ``==`` (NaN equal to NaN); :func:`check` does all three.
+the logged ones with ``==`` (NaN equal to NaN) and checks the logged inputs' integrity
+(:mod:`replay.integrity`); :func:`check` does all three.
 
 A truncated log replays up to its last complete cycle (``LoggedRide.truncated_at`` says
-where the file stops); a log whose cycles are not consecutive (the recorder dropped some)
-cannot be rerun exactly and raises :class:`~htv_ctrl.errors.LogFormatError`.
+where the file stops); a log whose per-cycle messages are not cycles 0, 1, 2, … (the
+recorder dropped some, or a message is duplicated or out of order) cannot be rerun
+exactly and raises :class:`~htv_ctrl.errors.LogFormatError` naming what was found.
 """
 
 from __future__ import annotations

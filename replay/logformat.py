@@ -167,8 +167,8 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
                              "over, 2 operator (Ctrl-C / SIGTERM) (optional, read as 0)", 0),
     "samples_dropped": _integer("samples the ride loop received before this one and dropped by the sequence rule: "
                                 "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0),
-    "crc": _integer("CRC-32 of this message's other fields as recorded (sample_checksum): an edit or damage after "
-                    "recording no longer matches it (optional: absent in older logs, then not checked)", 0)},
+    "crc": _integer("CRC-32 of this message's other fields as recorded (sample_checksum) [1]: an edit or damage "
+                    "after recording no longer matches it (optional: absent in older logs, then not checked)", 0)},
     optional=("late_periods", "stop_request", "samples_dropped", "crc"))
 
 #: the /htv/sample fields :func:`sample_checksum` covers, in order
