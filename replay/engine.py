@@ -190,17 +190,17 @@ def _jsonable(value):
 # -- reading ------------------------------------------------------------------------------
 #: the /htv/sample fields read: the Sample's, then samples_missed
 _SAMPLE_KEYS = (*Sample._fields, "samples_missed")
-#: the /htv/sample fields added after format 2 (absent: 0), read after those: the ride loop's other pipeline inputs
-_OPTIONAL_SAMPLE_KEYS = ("late_periods", "stop_request")
 _sample_part = itemgetter(*_SAMPLE_KEYS)
 
 
 def _sample_row(m: dict) -> tuple:
-    """The sample's fields, samples_missed, the optional inputs, and whether the
-    message matches its checksum (True where it has none)."""
-    crc = m.get("crc")
-    return _sample_part(m) + tuple(m.get(key, 0) for key in _OPTIONAL_SAMPLE_KEYS) + (
-        crc is None or crc == lf.sample_checksum(m),)
+    """The sample's fields, samples_missed, the ride loop's other pipeline inputs added
+    after format 2 (late_periods, stop_request; absent: 0), and whether the message
+    matches its checksum (True where it has none)."""
+    get = m.get
+    crc = get("crc")
+    return (*_sample_part(m), get("late_periods", 0), get("stop_request", 0),
+            crc is None or crc == lf.sample_checksum(m))
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
@@ -210,7 +210,8 @@ def _regulator_row(m: dict) -> tuple:
 
 
 def _measurements_row(m: dict) -> tuple:
-    return tuple(x for sensor in _SENSORS for x in (m[sensor].get("value", math.nan), m[sensor]["flags"]))
+    g, t, p, b = m["gyro"], m["tilt"], m["pot"], m["battery"]  # the order of _SENSORS
+    return g["value"], g["flags"], t["value"], t["flags"], p["value"], p["flags"], b["value"], b["flags"]
 
 
 def _event_row(m: dict) -> Event | None:

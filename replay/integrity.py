@@ -28,9 +28,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+
 from htv_ctrl.supervisor import StopRequest
 from htv_hw.hal import Sample, Status
-from htv_hw.sequence import SequenceTracker, Step
+from htv_hw.sequence import RESTART_THRESHOLD, SEQ_MODULUS, SequenceTracker, Step
 from htv_hw.transport.framing import STATUS_MASK
 
 #: how far consecutive timestamps may be from (1 + missed) sample periods apart [fraction of T]
@@ -53,11 +55,31 @@ class Finding(NamedTuple):
         return self._asdict()
 
 
+def _all_plausible(samples: list[Sample], period_ns: int, late_periods: list[int], stop_requests: list[int],
+                   intact: list[bool]) -> bool:
+    """Whether a log passes every check at a glance, in numpy: every sample intact, every
+    sequence step a NEXT or a GAP, its timestamp step the step's periods, every status
+    and input plausible.  Only a log that does not is walked sample by sample."""
+    if not all(intact):
+        return False
+    seq = np.fromiter((s.seq for s in samples), np.int64, len(samples))
+    t = np.fromiter((s.t_ns for s in samples), np.int64, len(samples))
+    status = np.fromiter((s.status for s in samples), np.int64, len(samples))
+    d = np.diff(seq) % SEQ_MODULUS
+    return bool(((d >= 1) & (d <= RESTART_THRESHOLD)).all()
+                and (np.abs(np.diff(t) - d * period_ns) <= period_ns * TIMESTAMP_TOLERANCE).all()
+                and not (status & ~STATUS_MASK).any()
+                and not ((status & _ARMED_AND_TRIPPED) == _ARMED_AND_TRIPPED).any()
+                and min(late_periods, default=0) >= 0 and set(stop_requests) <= _STOP_REQUESTS)
+
+
 def findings(samples: list[Sample], period_ns: int, late_periods: list[int], stop_requests: list[int],
              intact: list[bool]) -> list[Finding]:
     """Every integrity finding of the logged ``samples`` (sample period ``period_ns``
     [ns]), the loop's logged inputs and whether each sample message matched its
     checksum (``intact``), in cycle order (module docstring)."""
+    if _all_plausible(samples, period_ns, late_periods, stop_requests, intact):
+        return []
     found: list[Finding] = []
     sequence = SequenceTracker()
     tolerance = period_ns * TIMESTAMP_TOLERANCE

@@ -175,12 +175,13 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
 CHECKSUM_FIELDS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed", "late_periods",
                    "stop_request", "samples_dropped")
 _CHECKSUMMED = struct.Struct("<" + "q" * len(CHECKSUM_FIELDS))
+_ZEROS = (0,) * len(CHECKSUM_FIELDS)
 
 
 def sample_checksum(message: dict) -> int:
     """The ``crc`` of a /htv/sample message: CRC-32 (zlib) of its :data:`CHECKSUM_FIELDS`
     as little-endian int64, a missing optional field as 0."""
-    return zlib.crc32(_CHECKSUMMED.pack(*(message.get(name, 0) for name in CHECKSUM_FIELDS)))
+    return zlib.crc32(_CHECKSUMMED.pack(*map(message.get, CHECKSUM_FIELDS, _ZEROS)))
 
 _MEASUREMENTS = _message_schema("htv.Measurements", "the sample's counts converted to SI with plausibility flags", {
     "gyro": _reading("gyro pitch rate ωP", "rad/s"),
