@@ -38,6 +38,7 @@ from replay.integrity import Finding, findings
 from replay.logreader import ChannelMessages, RideLog, Truncation
 from replay.pipeline import ride_pipeline
 from replay.progress import progress
+from replay.ride import Lateness
 
 #: the /htv/command fields compared on every cycle (their names in reports), in message order
 COMMAND_FIELDS: tuple[str, ...] = (
@@ -59,7 +60,7 @@ FIELDS: tuple[str, ...] = (COMMAND_FIELDS + tuple(f"estimate.{key}" for key in _
 #: events and the recorder's own), left out of the comparison
 NON_SUPERVISOR_SOURCES = frozenset(("loop", "recorder"))
 _TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND,
-           lf.TOPIC_SUPERVISOR, lf.TOPIC_EVENTS)
+           lf.TOPIC_TIMING, lf.TOPIC_SUPERVISOR, lf.TOPIC_EVENTS)
 
 Event = tuple[int, str, str]  # (level 0–5, name, message)
 
@@ -69,8 +70,9 @@ class LoggedRide:
     """What a ride log holds for a rerun, cycle by cycle (index = cycle since the
     recorder started): the raw ``samples`` and the ride loop's other pipeline inputs
     ``samples_missed``, ``late_periods`` and ``stop_requests`` as logged (the last two 0 in
-    logs older than them); ``intact`` (each sample message matches its checksum, or
-    has none); the logged
+    logs older than them, ``late_logged`` False there); ``intact`` (each sample message
+    matches its checksum, or has none); ``arrival_ns`` (the host clock at each sample's
+    arrival, /htv/timing, from which the loop computed ``late_periods``); the logged
     values of :data:`FIELDS` (``values[field][cycle]``); ``supervisor`` {cycle: (mode, reason,
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
@@ -83,8 +85,10 @@ class LoggedRide:
     samples: list[Sample] = field(default_factory=list)
     samples_missed: list[int] = field(default_factory=list)
     late_periods: list[int] = field(default_factory=list)
+    late_logged: bool = True
     stop_requests: list[int] = field(default_factory=list)
     intact: list[bool] = field(default_factory=list)
+    arrival_ns: list[int] = field(default_factory=list)
     values: dict[str, tuple] = field(default_factory=dict)
     supervisor: dict[int, tuple[str, str, int]] = field(default_factory=dict)
     events: dict[int, list[Event]] = field(default_factory=dict)
@@ -106,7 +110,9 @@ class ReplayResult:
     mode name); ``reasons[cycle]`` and ``fault_flags[cycle]`` (what the ride loop logs on
     a mode change: the last event's message or "", the latched fault bits);
     ``events[cycle]`` (the supervisor's events, (level, name, message)); and
-    ``expected_missed[cycle]``, the samples missed the sequence numbers give [1]."""
+    ``expected_missed[cycle]``, the samples missed the sequence numbers give [1], and
+    ``expected_late[cycle]``, the periods late the timestamps and logged arrival times
+    give (:class:`replay.ride.Lateness`) [1]."""
 
     t_ns: list[int]
     values: dict[str, tuple]
@@ -115,6 +121,7 @@ class ReplayResult:
     fault_flags: list[int]
     events: dict[int, list[Event]]
     expected_missed: list[int]
+    expected_late: list[int] = field(default_factory=list)
 
     @property
     def cycles(self) -> int:
@@ -126,7 +133,7 @@ class ReplayResult:
 class Mismatch:
     """One differing value: ``cycle`` index, ``t_ns`` [ns], ``field`` (one of
     :data:`FIELDS`, ``mode``, ``supervisor.reason``, ``supervisor.flags``, ``events`` or
-    ``sample.samples_missed``), the ``logged`` and the ``recomputed`` value."""
+    ``sample.samples_missed``, ``sample.late_periods``), the ``logged`` and the ``recomputed`` value."""
 
     cycle: int
     t_ns: int
@@ -195,11 +202,11 @@ _sample_part = itemgetter(*_SAMPLE_KEYS)
 
 def _sample_row(m: dict) -> tuple:
     """The sample's fields, samples_missed, the ride loop's other pipeline inputs added
-    after format 2 (late_periods, stop_request; absent: 0), and whether the message
-    matches its checksum (True where it has none)."""
+    after format 2 (late_periods: None where absent, stop_request: 0), and whether the
+    message matches its checksum (True where it has none)."""
     get = m.get
     crc = get("crc")
-    return (*_sample_part(m), get("late_periods", 0), get("stop_request", 0),
+    return (*_sample_part(m), get("late_periods"), get("stop_request", 0),
             crc is None or crc == lf.sample_checksum(m))
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
@@ -223,7 +230,8 @@ def _event_row(m: dict) -> Event | None:
 
 #: the per-cycle channels read besides the sample, in the order the recorder writes them: what each message gives
 _ROW_OF = {lf.TOPIC_MEASUREMENTS: _measurements_row, lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS),
-           lf.TOPIC_REGULATOR: _regulator_row, lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS)}
+           lf.TOPIC_REGULATOR: _regulator_row, lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS),
+           lf.TOPIC_TIMING: itemgetter("arrival_ns")}
 #: what a message of each channel read gives
 _READ_AS = {lf.TOPIC_SAMPLE: _sample_row, **_ROW_OF,
             lf.TOPIC_SUPERVISOR: itemgetter("mode", "reason", "flags"), lf.TOPIC_EVENTS: _event_row}
@@ -373,7 +381,10 @@ def load_ride(log: RideLog) -> LoggedRide:
         raise LogFormatError(f"ride log {path} holds no complete cycle to replay{where}")
     *sample_columns, missed, late, stop, intact = zip(*rows[lf.TOPIC_SAMPLE][:complete])
     ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
-    ride.late_periods, ride.stop_requests, ride.intact = list(late), list(stop), list(intact)
+    ride.late_logged = late[0] is not None
+    ride.late_periods = list(late) if ride.late_logged else [0] * complete
+    ride.stop_requests, ride.intact = list(stop), list(intact)
+    ride.arrival_ns = list(rows[lf.TOPIC_TIMING][:complete])
     ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
                                                          lf.TOPIC_MEASUREMENTS)
                                     for column in zip(*rows[topic][:complete]))))
@@ -465,8 +476,10 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
             reasons[k] = d.events[-1].message
         else:
             reasons[k] = ""
+    lateness = Lateness(round(1e9 / ride.config.rate_hz))  # as the ride loop measured it
+    expected_late = list(map(lateness.late_periods, [s.t_ns for s in samples], ride.arrival_ns))
     return ReplayResult([s.t_ns for s in samples], dict(zip(FIELDS, zip(*rows))), modes, reasons, fault_flags,
-                        events, expected)
+                        events, expected, expected_late)
 
 
 # -- comparing ----------------------------------------------------------------------------
@@ -527,7 +540,8 @@ class _Tally:
 def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     """Every recomputed value of :data:`FIELDS`, supervisor mode, mode-change record and
     event of ``result`` against the logged one in ``ride`` (``==``, NaN equal to NaN),
-    and the logged ``samples_missed`` against the sequence numbers; the logged inputs'
+    the logged ``samples_missed`` against the sequence numbers and ``late_periods``
+    against the timestamps and arrival times (where the log has them); the logged inputs'
     integrity (:func:`replay.integrity.findings`); the :class:`CheckReport`."""
     n = ride.cycles
     if result.cycles != n:
@@ -537,6 +551,10 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
         for k, (logged, recomputed) in enumerate(zip(ride.samples_missed, result.expected_missed)):
             if logged != recomputed:
                 tally.add(k, "sample.samples_missed", logged, recomputed, 0)
+    if ride.late_logged and ride.late_periods != result.expected_late:
+        for k, (logged, recomputed) in enumerate(zip(ride.late_periods, result.expected_late)):
+            if logged != recomputed:
+                tally.add(k, "sample.late_periods", logged, recomputed, 0)
     for order, name in enumerate(FIELDS, start=1):
         logged_column, recomputed_column = ride.values[name], result.values[name]
         if logged_column == recomputed_column:  # all equal (a NaN only where it is the same object)

@@ -175,3 +175,17 @@ def test_htv_replay_check_prints_each_finding_in_one_line_and_exits_1(source, tm
     assert lines == [f"INTEGRITY (status) cycle {EDITED}: sample status 0x40 has reserved bits 0x40 set"]
     proc = htv("replay", str(path), "--check", "--json")
     assert json.loads(proc.stdout)["findings"][0]["kind"] == "status" and proc.returncode == 1
+
+
+def test_a_late_periods_that_the_arrival_times_do_not_give_is_a_mismatch(source, tmp_path):
+    report = with_sample_field(source, tmp_path, "late_periods", lambda ride: ride.late_periods[EDITED] + 3)
+    first = report.first_by_field["sample.late_periods"]
+    assert first.cycle == EDITED and first.logged == first.recomputed + 3
+
+
+def test_a_changed_arrival_time_is_found_in_the_late_periods(source, tmp_path):
+    def later(m):
+        m["arrival_ns"] += 50_000_000  # 10 periods
+    report = engine.check(edited(source, tmp_path, lf.TOPIC_TIMING, EDITED, later))
+    first = report.first_by_field["sample.late_periods"]
+    assert first.cycle == EDITED and first.recomputed >= first.logged + 9  # 10 periods, less any lateness logged
