@@ -30,7 +30,7 @@ def _record(path, pipeline, duration_s: float, excitation=None, seed: int = 1) -
         metadata["excitation"] = excitation
     times, outputs = [], []
     with Recorder(path, metadata, lossless=True) as recorder:
-        summary = RideLoop(SimHal(vehicle), pipeline, recorder,
+        summary = RideLoop(SimHal(vehicle), pipeline, recorder, stop_timeout_s=0.0,  # a measurement: no stop
                            on_cycle=lambda t_ns, out: (times.append(t_ns), outputs.append(out))).run(duration_s)
     assert summary["faults"] == []
     return times, outputs
