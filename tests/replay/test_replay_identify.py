@@ -108,7 +108,7 @@ def test_ride_arrays_hold_what_the_ride_loop_saw():
     config = ControllerConfig()
     hal = SimHal(SimVehicle(rider="60", scenario="lean-and-turn", seed=3))
     times, outputs = [], []
-    ride(hal, Pipeline(config), 1.0, lambda t_ns, out: (times.append(t_ns), outputs.append(out)))
+    ride(hal, Pipeline(config), 1.0, lambda t_ns, out: (times.append(t_ns), outputs.append(out)), stop_timeout_s=0.0)
     arrays = RideArrays.from_outputs(times, outputs, config.rate_hz)
     assert len(arrays) == len(outputs) == 200
     assert arrays.t[0] == 0.0 and np.allclose(np.diff(arrays.t), 1.0 / config.rate_hz, rtol=0, atol=1e-12)
