@@ -1,20 +1,22 @@
 """The replay engine: rerun a ride log through the exact pipeline and check it bit for bit.
 
-A ride log holds every input the pipeline had (the raw samples and the ``samples_missed``
-the ride loop passed with each, :mod:`replay.ride`) and the configuration it was built
-from (ControllerConfig and DeviceSet in the log's metadata).  :func:`load_ride` reads
-those inputs and the logged outputs — the ``/htv/command``, ``/htv/estimate`` and ``/htv/regulator`` messages of
-every cycle, the
-supervisor's mode changes (``/htv/supervisor``) and its events (``/htv/events``, those
-not raised by the ride loop or the recorder) — in one pass over the file.
-:func:`replay` builds :class:`~replay.pipeline.Pipeline` from the logged (or a given)
-configuration and runs every sample through it in order, exactly as
+A ride log holds every input the pipeline had (the raw samples and the ``samples_missed``,
+``late_periods`` and ``stop_request`` the ride loop passed with each, :mod:`replay.ride`)
+and the configuration it was built from (ControllerConfig and DeviceSet in the log's
+metadata).  :func:`load_ride` reads those inputs and the logged outputs — the
+``/htv/command``, ``/htv/estimate``, ``/htv/regulator`` and ``/htv/measurements``
+messages of every cycle, the supervisor's mode changes (``/htv/supervisor``) and its
+events (``/htv/events``, those not raised by the ride loop or the recorder) — in one pass
+over the file.  :func:`replay` builds :class:`~replay.pipeline.Pipeline` from the logged
+(or a given) configuration and runs every sample through it in order, exactly as
 :meth:`replay.ride.RideLoop.run` does; :func:`compare` sets the recomputed values against
-the logged ones with ``==`` (NaN equal to NaN); :func:`check` does all three.
+the logged ones with ``==`` (NaN equal to NaN) and checks the logged inputs' integrity
+(:mod:`replay.integrity`); :func:`check` does all three.
 
 A truncated log replays up to its last complete cycle (``LoggedRide.truncated_at`` says
-where the file stops); a log whose cycles are not consecutive (the recorder dropped some)
-cannot be rerun exactly and raises :class:`~htv_ctrl.errors.LogFormatError`.
+where the file stops); a log whose per-cycle messages are not cycles 0, 1, 2, … (the
+recorder dropped some, or a message is duplicated or out of order) cannot be rerun
+exactly and raises :class:`~htv_ctrl.errors.LogFormatError` naming what was found.
 """
 
 from __future__ import annotations
@@ -30,10 +32,13 @@ import numpy as np
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
+from htv_hw.sequence import classify
 from replay import logformat as lf
+from replay.integrity import Finding, findings
 from replay.logreader import ChannelMessages, RideLog, Truncation
 from replay.pipeline import ride_pipeline
 from replay.progress import progress
+from replay.ride import Lateness
 
 #: the /htv/command fields compared on every cycle (their names in reports), in message order
 COMMAND_FIELDS: tuple[str, ...] = (
@@ -42,17 +47,20 @@ COMMAND_FIELDS: tuple[str, ...] = (
     "flags_left", "flags_right", "seq", "finite")
 _ESTIMATE_KEYS = ("theta", "omega", "gyro_bias", "nis", "delta", "delta_dot", "accel_compensation", "observer_torque")
 _REGULATOR_KEYS = ("kp_hat", "kd_hat", "k_robust", "s")
+_SENSORS = ("gyro", "tilt", "pot", "battery")
 #: every per-cycle value compared, in the order a first mismatch is looked for within a
-#: cycle: the command, then the filter's estimates (/htv/estimate) and the regulators'
-#: gains after Step 5 and switching functions (/htv/regulator)
+#: cycle: the command, then the filter's estimates (/htv/estimate), the regulators'
+#: gains after Step 5 and switching functions (/htv/regulator), and the device adapters'
+#: readings of the sample, each sensor's value and flags (/htv/measurements)
 FIELDS: tuple[str, ...] = (COMMAND_FIELDS + tuple(f"estimate.{key}" for key in _ESTIMATE_KEYS)
                            + tuple(f"regulator.{channel}.{key}" for channel in ("pitch", "yaw")
-                                   for key in _REGULATOR_KEYS))
+                                   for key in _REGULATOR_KEYS)
+                           + tuple(f"measurements.{sensor}.{key}" for sensor in _SENSORS for key in ("value", "flags")))
 #: event sources that are not the supervisor (the ride loop's overrun / stream-lost
 #: events and the recorder's own), left out of the comparison
 NON_SUPERVISOR_SOURCES = frozenset(("loop", "recorder"))
-_TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND, lf.TOPIC_SUPERVISOR,
-           lf.TOPIC_EVENTS)
+_TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND,
+           lf.TOPIC_TIMING, lf.TOPIC_SUPERVISOR, lf.TOPIC_EVENTS)
 
 Event = tuple[int, str, str]  # (level 0–5, name, message)
 
@@ -60,7 +68,11 @@ Event = tuple[int, str, str]  # (level 0–5, name, message)
 @dataclass
 class LoggedRide:
     """What a ride log holds for a rerun, cycle by cycle (index = cycle since the
-    recorder started): the raw ``samples`` and ``samples_missed`` as logged; the logged
+    recorder started): the raw ``samples`` and the ride loop's other pipeline inputs
+    ``samples_missed``, ``late_periods`` and ``stop_requests`` as logged (the last two 0 in
+    logs older than them, ``late_logged`` False there); ``intact`` (each sample message
+    matches its checksum, or has none); ``arrival_ns`` (the host clock at each sample's
+    arrival, /htv/timing, from which the loop computed ``late_periods``); the logged
     values of :data:`FIELDS` (``values[field][cycle]``); ``supervisor`` {cycle: (mode, reason,
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
@@ -72,6 +84,11 @@ class LoggedRide:
     devices: object
     samples: list[Sample] = field(default_factory=list)
     samples_missed: list[int] = field(default_factory=list)
+    late_periods: list[int] = field(default_factory=list)
+    late_logged: bool = True
+    stop_requests: list[int] = field(default_factory=list)
+    intact: list[bool] = field(default_factory=list)
+    arrival_ns: list[int] = field(default_factory=list)
     values: dict[str, tuple] = field(default_factory=dict)
     supervisor: dict[int, tuple[str, str, int]] = field(default_factory=dict)
     events: dict[int, list[Event]] = field(default_factory=dict)
@@ -93,7 +110,9 @@ class ReplayResult:
     mode name); ``reasons[cycle]`` and ``fault_flags[cycle]`` (what the ride loop logs on
     a mode change: the last event's message or "", the latched fault bits);
     ``events[cycle]`` (the supervisor's events, (level, name, message)); and
-    ``expected_missed[cycle]``, the samples missed the sequence numbers give [1]."""
+    ``expected_missed[cycle]``, the samples missed the sequence numbers give [1], and
+    ``expected_late[cycle]``, the periods late the timestamps and logged arrival times
+    give (:class:`replay.ride.Lateness`) [1]."""
 
     t_ns: list[int]
     values: dict[str, tuple]
@@ -102,6 +121,7 @@ class ReplayResult:
     fault_flags: list[int]
     events: dict[int, list[Event]]
     expected_missed: list[int]
+    expected_late: list[int] = field(default_factory=list)
 
     @property
     def cycles(self) -> int:
@@ -113,7 +133,7 @@ class ReplayResult:
 class Mismatch:
     """One differing value: ``cycle`` index, ``t_ns`` [ns], ``field`` (one of
     :data:`FIELDS`, ``mode``, ``supervisor.reason``, ``supervisor.flags``, ``events`` or
-    ``sample.samples_missed``), the ``logged`` and the ``recomputed`` value."""
+    ``sample.samples_missed``, ``sample.late_periods``), the ``logged`` and the ``recomputed`` value."""
 
     cycle: int
     t_ns: int
@@ -133,8 +153,9 @@ class CheckReport:
     values, counted per field and cycle), ``mismatched_fields`` {field: count},
     ``first_by_field`` {field: its first :class:`Mismatch`},
     ``max_abs_diff`` (the largest |logged − recomputed| over numeric fields; inf where
-    one side is NaN and the other not), ``first_mismatch`` (:class:`Mismatch` or None)
-    and ``truncated_at`` (where an unreadable log stopped, or None)."""
+    one side is NaN and the other not), ``first_mismatch`` (:class:`Mismatch` or None),
+    ``truncated_at`` (where an unreadable log stopped, or None) and ``findings``, what is
+    wrong with the logged inputs themselves (:mod:`replay.integrity`)."""
 
     path: str
     cycles: int
@@ -144,11 +165,12 @@ class CheckReport:
     max_abs_diff: float
     first_mismatch: Mismatch | None
     truncated_at: Truncation | None
+    findings: tuple[Finding, ...] = ()
 
     @property
     def exact(self) -> bool:
-        """Every compared value was equal."""
-        return self.mismatches == 0
+        """Every compared value was equal and the inputs passed every integrity check."""
+        return self.mismatches == 0 and not self.findings
 
     def to_dict(self) -> dict:
         """The JSON form ``htv replay --check --json`` prints."""
@@ -158,7 +180,7 @@ class CheckReport:
                 "first_by_field": {name: m.to_dict() for name, m in self.first_by_field.items()},
                 "max_abs_diff": _jsonable(self.max_abs_diff),
                 "first_mismatch": self.first_mismatch.to_dict() if self.first_mismatch else None,
-                "exact": self.exact,
+                "exact": self.exact, "findings": [f.to_dict() for f in self.findings],
                 "truncated_at": None if t is None else {"offset": t.offset, "log_time_ns": t.log_time_ns,
                                                         "reason": t.reason, "text": str(t)}}
 
@@ -175,12 +197,28 @@ def _jsonable(value):
 # -- reading ------------------------------------------------------------------------------
 #: the /htv/sample fields read: the Sample's, then samples_missed
 _SAMPLE_KEYS = (*Sample._fields, "samples_missed")
+_sample_part = itemgetter(*_SAMPLE_KEYS)
+
+
+def _sample_row(m: dict) -> tuple:
+    """The sample's fields, samples_missed, the ride loop's other pipeline inputs added
+    after format 2 (late_periods: None where absent, stop_request: 0), and whether the
+    message matches its checksum (True where it has none)."""
+    get = m.get
+    crc = get("crc")
+    return (*_sample_part(m), get("late_periods"), get("stop_request", 0),
+            crc is None or crc == lf.sample_checksum(m))
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
 def _regulator_row(m: dict) -> tuple:
     p, y = m["pitch"], m["yaw"]
     return _regulator_part(p) + _regulator_part(y)
+
+
+def _measurements_row(m: dict) -> tuple:
+    g, t, p, b = m["gyro"], m["tilt"], m["pot"], m["battery"]  # the order of _SENSORS
+    return g["value"], g["flags"], t["value"], t["flags"], p["value"], p["flags"], b["value"], b["flags"]
 
 
 def _event_row(m: dict) -> Event | None:
@@ -191,10 +229,11 @@ def _event_row(m: dict) -> Event | None:
 
 
 #: the per-cycle channels read besides the sample, in the order the recorder writes them: what each message gives
-_ROW_OF = {lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS), lf.TOPIC_REGULATOR: _regulator_row,
-           lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS)}
+_ROW_OF = {lf.TOPIC_MEASUREMENTS: _measurements_row, lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS),
+           lf.TOPIC_REGULATOR: _regulator_row, lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS),
+           lf.TOPIC_TIMING: itemgetter("arrival_ns")}
 #: what a message of each channel read gives
-_READ_AS = {lf.TOPIC_SAMPLE: itemgetter(*_SAMPLE_KEYS), **_ROW_OF,
+_READ_AS = {lf.TOPIC_SAMPLE: _sample_row, **_ROW_OF,
             lf.TOPIC_SUPERVISOR: itemgetter("mode", "reason", "flags"), lf.TOPIC_EVENTS: _event_row}
 #: the ranks of the problems one message can have, in the order they are looked for
 _UNDECODABLE, _OUT_OF_ORDER, _FIELD_MISSING = range(3)
@@ -239,15 +278,12 @@ def _rows(path: str, topic: str, channel: ChannelMessages) -> tuple[list, tuple 
 
 def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_positions: np.ndarray) -> list[tuple]:
     """The first message out of cycle order (position, rank, text) of each per-cycle
-    channel: the samples must be cycles 0, 1, 2, … and each other per-cycle message
-    follow its cycle's sample, in channel order."""
-    problems = []
-    sequences = channels[lf.TOPIC_SAMPLE].sequences
-    if sequences != list(range(len(sequences))):
-        k = next(k for k, sequence in enumerate(sequences) if sequence != k)
-        problems.append((int(sample_positions[k]), _OUT_OF_ORDER,
-                         f"ride log {path} lacks cycles {k}–{sequences[k] - 1} (the recorder dropped them): an "
-                         "exact rerun needs every cycle"))
+    channel: each channel's messages must be cycles 0, 1, 2, … (:func:`_cycle_problem`)
+    and each other per-cycle message follow its cycle's sample, in channel order."""
+    problems = [problem for topic in (lf.TOPIC_SAMPLE, *_ROW_OF)
+                if (problem := _cycle_problem(path, topic, channels[topic])) is not None]
+    if problems:  # a broken cycle sequence puts every message after it out of place: name the break itself
+        return problems
     for topic in _ROW_OF:
         channel = channels[topic]
         cycle = np.searchsorted(sample_positions, channel.positions) - 1  # the last sample's before each
@@ -258,6 +294,30 @@ def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_posi
                              f"ride log {path}: a {topic} message of cycle {channel.sequences[j]} out of place "
                              f"(after the sample of cycle {cycle[j]})"))
     return problems
+
+
+def _cycle_problem(path: str, topic: str, channel: ChannelMessages) -> tuple | None:
+    """The first break (position, rank, text) in the cycle numbers 0, 1, 2, … of a
+    per-cycle channel's messages (their MCAP sequence numbers), named as what it is: a
+    duplicated message (or a second, different one for a cycle), two messages out of
+    order, or cycles the recorder dropped; None when there is none."""
+    sequences = channel.sequences
+    if sequences == list(range(len(sequences))):
+        return None
+    k = next(k for k, sequence in enumerate(sequences) if sequence != k)
+    cycle, times = sequences[k], channel.log_times
+    where = f"ride log {path}: the {topic} message of cycle {cycle} at log time {times[k]} ns"
+    if cycle < k:
+        j = sequences.index(cycle)
+        what = "a duplicated message" if channel.data[j] == channel.data[k] else "a second, different message"
+        text = f"{where} comes again after cycle {k - 1} ({what}; the first at log time {times[j]} ns)"
+    elif k in sequences[k + 1:]:
+        j = sequences.index(k, k + 1)
+        text = f"{where} comes before the one of cycle {k} at log time {times[j]} ns (messages out of order)"
+    else:
+        text = (f"ride log {path} lacks {topic} messages of cycles {k}–{cycle - 1} (the recorder dropped them): "
+                "an exact rerun needs every cycle")
+    return channel.positions[k], _OUT_OF_ORDER, text
 
 
 @contextmanager
@@ -319,9 +379,14 @@ def load_ride(log: RideLog) -> LoggedRide:
     if complete == 0:
         where = f" ({ride.truncated_at})" if ride.truncated_at else ""
         raise LogFormatError(f"ride log {path} holds no complete cycle to replay{where}")
-    *sample_columns, missed = zip(*rows[lf.TOPIC_SAMPLE][:complete])
+    *sample_columns, missed, late, stop, intact = zip(*rows[lf.TOPIC_SAMPLE][:complete])
     ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
-    ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR)
+    ride.late_logged = late[0] is not None
+    ride.late_periods = list(late) if ride.late_logged else [0] * complete
+    ride.stop_requests, ride.intact = list(stop), list(intact)
+    ride.arrival_ns = list(rows[lf.TOPIC_TIMING][:complete])
+    ride.values = dict(zip(FIELDS, (column for topic in (lf.TOPIC_COMMAND, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
+                                                         lf.TOPIC_MEASUREMENTS)
                                     for column in zip(*rows[topic][:complete]))))
     return ride
 
@@ -379,7 +444,7 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     open_loop = config != ride.config or devices != ride.devices
     logged_accel = ride.values["estimate.accel_compensation"]
     logged_torque = ride.values["estimate.observer_torque"]
-    samples, missed = ride.samples, ride.samples_missed
+    samples, missed, late, stops = ride.samples, ride.samples_missed, ride.late_periods, ride.stop_requests
     n = len(samples)
     rows = [None] * n
     modes, reasons, fault_flags, expected = [None] * n, [None] * n, [0] * n, [0] * n
@@ -387,21 +452,23 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     output, advance = pipeline.output, pipeline.advance
     state = pipeline.initial_state(samples[0])
     with_logged_motion = _logged_motion_setter(state)
-    previous_seq = samples[0].seq - 1
+    previous_seq = None
     for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
-        expected[k] = (sample.seq - previous_seq - 1) & 0xFFFF
+        expected[k] = classify(previous_seq, sample.seq).missed
         previous_seq = sample.seq
         if open_loop and k:
             state = with_logged_motion(state, logged_accel[k - 1], logged_torque[k - 1])
-        out = output(state, sample, missed[k])
+        out = output(state, sample, missed[k], late[k], stops[k])
         state = advance(state, out)
-        c, b, d, cmd = out.cycle, out.bridge, out.decision, out.command
+        c, b, d, cmd, r = out.cycle, out.bridge, out.decision, out.command, out.readings
         p, y = state.controller.pitch, state.controller.yaw
         rows[k] = (c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right, c.duty_left,
                    c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right, cmd.seq,
                    c.finite, c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
-                   state.controller.accel, state.controller.observer.torque, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw)
+                   state.controller.accel, state.controller.observer.torque, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
+                   r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags, r.battery.value,
+                   r.battery.flags)
         modes[k] = d.mode.name
         fault_flags[k] = out.supervisor_state.faults
         if d.events:
@@ -409,8 +476,10 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
             reasons[k] = d.events[-1].message
         else:
             reasons[k] = ""
+    lateness = Lateness(round(1e9 / ride.config.rate_hz))  # as the ride loop measured it
+    expected_late = list(map(lateness.late_periods, [s.t_ns for s in samples], ride.arrival_ns))
     return ReplayResult([s.t_ns for s in samples], dict(zip(FIELDS, zip(*rows))), modes, reasons, fault_flags,
-                        events, expected)
+                        events, expected, expected_late)
 
 
 # -- comparing ----------------------------------------------------------------------------
@@ -471,8 +540,9 @@ class _Tally:
 def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     """Every recomputed value of :data:`FIELDS`, supervisor mode, mode-change record and
     event of ``result`` against the logged one in ``ride`` (``==``, NaN equal to NaN),
-    and the logged ``samples_missed`` against the sequence numbers; the
-    :class:`CheckReport`."""
+    the logged ``samples_missed`` against the sequence numbers and ``late_periods``
+    against the timestamps and arrival times (where the log has them); the logged inputs'
+    integrity (:func:`replay.integrity.findings`); the :class:`CheckReport`."""
     n = ride.cycles
     if result.cycles != n:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {n}")
@@ -481,6 +551,10 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
         for k, (logged, recomputed) in enumerate(zip(ride.samples_missed, result.expected_missed)):
             if logged != recomputed:
                 tally.add(k, "sample.samples_missed", logged, recomputed, 0)
+    if ride.late_logged and ride.late_periods != result.expected_late:
+        for k, (logged, recomputed) in enumerate(zip(ride.late_periods, result.expected_late)):
+            if logged != recomputed:
+                tally.add(k, "sample.late_periods", logged, recomputed, 0)
     for order, name in enumerate(FIELDS, start=1):
         logged_column, recomputed_column = ride.values[name], result.values[name]
         if logged_column == recomputed_column:  # all equal (a NaN only where it is the same object)
@@ -511,8 +585,10 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
         logged_events, recomputed_events = ride.events.get(k, []), result.events.get(k, [])
         if logged_events != recomputed_events:
             tally.add(k, "events", logged_events, recomputed_events, order + 3)
+    found = findings(ride.samples, round(1e9 / ride.config.rate_hz), ride.late_periods, ride.stop_requests,
+                     ride.intact)
     return CheckReport(ride.path, n, tally.count, tally.by_field, tally.first_by_field, tally.max_abs_diff,
-                       tally.first, ride.truncated_at)
+                       tally.first, ride.truncated_at, tuple(found))
 
 
 def check(log: RideLog, config=None, devices=None) -> CheckReport:

@@ -251,17 +251,17 @@ def test_repeated_frame_is_dropped_and_conflicting_halves_discarded():
     assert out == [] and assembler.stats.frames_bad == 2 and assembler.pending == 1
 
 
-def test_a_repeated_sample_is_delivered_once():
-    (s,) = stream([5])
-    out, assembler = assemble(frames_of([s, s]))
-    assert out == [s] and assembler.stats.frames_bad == 2
-
-
-def test_backward_jump_is_a_resync_not_loss():
-    sent = stream([5000, 5001, 0, 1])
+@pytest.mark.parametrize("seqs, counts", [
+    ([5, 5], (0, 1, 0, 0)),                  # a repeated sample: a duplicate, not loss
+    ([10, 12, 11, 13], (1, 0, 1, 0)),        # a swapped pair: one gap, then one late sample
+    ([5000, 5001, 0, 1], (0, 0, 0, 1)),      # a backward jump: a restart, not loss
+])
+def test_every_assembled_sample_is_delivered_and_counted_by_the_sequence_rule(seqs, counts):
+    sent = stream(seqs)
     out, assembler = assemble(frames_of(sent))
     assert out == sent
-    assert (assembler.stats.frames_lost, assembler.stats.resyncs) == (0, 1)
+    s = assembler.stats
+    assert (s.frames_lost, s.duplicates, s.late, s.restarts) == counts and s.frames_bad == 0
 
 
 def test_bad_frames_are_counted_and_foreign_ones_ignored():
