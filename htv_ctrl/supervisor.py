@@ -96,6 +96,7 @@ class Fault(enum.IntFlag):
     BATTERY_SENSOR = 0x80  # the battery reading was valid and is lost: low battery cannot be seen
     BROWNOUT = 0x100       # the microcontroller reported a supply brownout
     GYRO_SPIKES = 0x200    # the estimator held gyro spikes at gyro_outliers_per_s: riding on, speed limited
+    TILT_OUTLIERS = 0x400  # the estimator refused tilt samples for sensor_fault_s in a row: riding on, limited
 
 
 # plain ints and module-level members: IntFlag arithmetic and Enum attribute lookups cost
@@ -103,9 +104,10 @@ class Fault(enum.IntFlag):
 _TILT, _GYRO, _POT, _DISAGREEMENT = int(Fault.TILT), int(Fault.GYRO), int(Fault.POT), int(Fault.DISAGREEMENT)
 _BATTERY_LOW, _BATTERY_EMPTY, _OVERDUE = int(Fault.BATTERY_LOW), int(Fault.BATTERY_EMPTY), int(Fault.SHUTDOWN_OVERDUE)
 _BATTERY_SENSOR, _BROWNOUT, _GYRO_SPIKES = int(Fault.BATTERY_SENSOR), int(Fault.BROWNOUT), int(Fault.GYRO_SPIKES)
+_TILT_OUTLIERS = int(Fault.TILT_OUTLIERS)
 _PITCH_SENSOR = _TILT | _GYRO | _DISAGREEMENT
 _NO_ARMING = _TILT | _GYRO | _POT | _DISAGREEMENT | _BATTERY_EMPTY | _BROWNOUT
-_LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR | _GYRO_SPIKES   # faults that limit the speed (LIMITED)
+_LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR | _GYRO_SPIKES | _TILT_OUTLIERS   # faults that limit the speed
 _DISARMED, _ARMING, _RUNNING, _LIMITED = Mode.DISARMED, Mode.ARMING, Mode.RUNNING, Mode.LIMITED
 _DEGRADED, _SHUTDOWN, _FALLEN, _STREAM_LOST, _FAULT = (Mode.DEGRADED, Mode.SAFETY_SHUTDOWN, Mode.FALLEN,
                                                       Mode.STREAM_LOST, Mode.FAULT)
@@ -160,8 +162,8 @@ class SupervisorState(NamedTuple):
     to give the controller next cycle; consecutive cycles beyond the fall rule, the
     averaged NIS, the last tilt reading [rad] with its repeats and the pitch motion [rad]
     the estimate showed meanwhile, consecutive cycles of a lost battery reading, and the
-    device status bits of the last sample, and the held gyro spikes per second (averaged
-    over 1 s)."""
+    device status bits of the last sample, the held gyro spikes per second (averaged
+    over 1 s) and the consecutive tilt samples the estimator refused (``tilt_refused``)."""
 
     mode: Mode = Mode.DISARMED
     mode_cycles: int = 0
@@ -187,6 +189,7 @@ class SupervisorState(NamedTuple):
     battery_flagged: int = 0
     device_status: int = 0
     gyro_spikes: float = 0.0
+    tilt_refused: int = 0
 
 
 class SupervisorDecision(NamedTuple):
@@ -327,15 +330,18 @@ class Supervisor:
         held_spike = cycle.bridged > 0 and meas.gyro_ok
         gyro_spikes = (state.gyro_spikes * self._spike_decay + held_spike) if c.gyro_outliers_per_s > 0.0 else 0.0
         spiking = c.gyro_outliers_per_s > 0.0 and gyro_spikes >= c.gyro_outliers_per_s
+        # tilt samples the estimator refused as outliers (NIS above its gate), in a row
+        refused = bool(self.nis_gate) and nis > self.nis_gate and meas.tilt_ok
+        tilt_refused = min(state.tilt_refused + 1, n_fault) if refused else 0
         status = inputs.device_status if c.device_status_check else 0
         if status != state.device_status:
             events = _status_events(state.device_status, status, engaged_before) or None
         if (tilt_flagged == n_fault or gyro_flagged == n_fault or pot_flagged == n_fault or nis_high == self._nis_cycles
                 or gyro_repeats == self._stuck_cycles > 0 or battery_v < c.battery_low_v or tilt_stuck
-                or battery_flagged == n_fault or status & _STATUS_BROWNOUT or spiking):
+                or battery_flagged == n_fault or status & _STATUS_BROWNOUT or spiking or tilt_refused == n_fault):
             faults, found = self._new_faults(faults, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                              nis_high, nis_mean, battery_v, tilt, tilt_stuck, tilt_motion,
-                                             battery_flagged, status, spiking)
+                                             battery_flagged, status, spiking, tilt_refused == n_fault)
             if found:
                 events = (events or []) + found
 
@@ -392,14 +398,14 @@ class Supervisor:
         new_state = SupervisorState(target, mode_cycles, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                     nis_high, faults, battery_v, shutdown_cycles, stopped_cycles, limit, integral,
                                     theta_ref, steer, fall_cycles, nis_mean, tilt, tilt_repeats, tilt_motion,
-                                    battery_flagged, status, gyro_spikes)
+                                    battery_flagged, status, gyro_spikes, tilt_refused)
         return new_state, SupervisorDecision(target, duty_l, duty_r, brake, engaged, speed, limit, theta_ref, steer,
                                              tuple(events) if events else _NO_EVENTS)
 
     # -- pieces ----------------------------------------------------------------------
     def _new_faults(self, faults: int, tilt_flagged: int, gyro_flagged: int, pot_flagged: int, gyro: float,
                     gyro_repeats: int, nis_high: int, nis: float, battery_v: float, tilt: float, tilt_stuck: bool,
-                    tilt_motion: float, battery_flagged: int, status: int, spiking: bool
+                    tilt_motion: float, battery_flagged: int, status: int, spiking: bool, tilt_refused: bool
                     ) -> tuple[int, list[SupervisorEvent] | None]:
         """The faults found this cycle latched into ``faults``, with their events (None:
         none new)."""
@@ -453,6 +459,12 @@ class Supervisor:
             events.append(SupervisorEvent(Level.WARNING, "gyro_spikes",
                                           f"gyro spikes at {c.gyro_outliers_per_s:g}/s held by the estimator: "
                                           "riding on, speed limited"))
+        if tilt_refused and not faults & _TILT_OUTLIERS:
+            faults |= _TILT_OUTLIERS
+            events.append(SupervisorEvent(Level.WARNING, "tilt_outliers",
+                                          f"tilt reading {math.degrees(tilt):.1f}° refused as an outlier for "
+                                          f"{c.sensor_fault_s:g} s (beyond the estimator's 3σ gate): riding on, "
+                                          "speed limited"))
         if status & _STATUS_BROWNOUT and not faults & _BROWNOUT:
             faults |= _BROWNOUT
             events.append(SupervisorEvent(Level.ERROR, "brownout",
@@ -492,7 +504,8 @@ class Supervisor:
             if mode == _RUNNING and faults & _LIMITING:
                 return _LIMITED, ("handlebar pot failed: no steering" if faults & _POT
                                   else f"battery {battery_v:.2f} V low" if faults & _BATTERY_LOW
-                                  else "gyro spikes" if faults & _GYRO_SPIKES else "battery not measured")
+                                  else "gyro spikes" if faults & _GYRO_SPIKES
+                                  else "tilt outliers" if faults & _TILT_OUTLIERS else "battery not measured")
             if mode == _DEGRADED and state.mode_cycles + 1 >= self._warning_cycles:
                 return _SHUTDOWN, f"{c.warning_s:g} s on one pitch sensor"
             if mode == _SHUTDOWN and stopped_cycles >= self._hold_cycles:

@@ -35,7 +35,7 @@ from typing import Callable
 
 from htv_ctrl.errors import ConfigError, DeviceFault, TransportError
 from htv_ctrl.supervisor import Mode, StopRequest
-from htv_hw.hal import Hal, PwmCommand, Sample
+from htv_hw.hal import Hal, Sample, Status
 from htv_hw.sequence import SequenceTracker, Step
 from replay.pipeline import Pipeline, PipelineOutput, PipelineState
 from replay.recorder import CycleTiming, Recorder
@@ -48,9 +48,14 @@ DEFAULT_STOP_TIMEOUT_S = 15.0
 CLOCK_DRIFT_PPM = 100
 #: how a ride ended (the summary's ``stop``): a controlled stop completed after the ride
 #: time / after an operator's stop, the motors cut (stop not complete in time, or a second
-#: stop request), a fall, a lost sample stream or link, an unwritable log (--on-log-error disarm)
-STOPS = ("completed", "operator", "cut", "fallen", "link lost", "log error")
+#: stop request), a fall, a lost sample stream or link, an unwritable log (--on-log-error disarm),
+#: and the supervisor's own stop: its safety shutdown (or the device's fallback) brought the
+#: vehicle to rest and disarmed it before the ride time was over
+STOPS = ("completed", "operator", "cut", "fallen", "link lost", "log error", "shutdown")
 _DROPPED_AS = {Step.DUPLICATE: "a duplicate of", Step.LATE: "behind"}
+_FALLBACK = int(Status.FALLBACK)
+#: modes from which DISARMED means the supervisor stopped the vehicle at rest
+_STOPPING = frozenset((Mode.SAFETY_SHUTDOWN, Mode.DEVICE_FALLBACK))
 
 
 class Lateness:
@@ -219,18 +224,18 @@ class RideLoop:
                                             if decision.events else "", out.supervisor_state.faults)
 
     def _await_sample(self, last: Sample):
-        """The next sample.  When none comes for ``stream_lost_periods`` the motors get
-        zero duty with brake at once (a loop-level action, logged as an event; the
-        pipeline sees the gap in the next sample's sequence number, so a replay decides
-        the same); the wait goes on until ``read_timeout_s``, then the link counts as
-        lost (TransportError)."""
+        """The next sample.  When none comes for ``stream_lost_periods`` the loop logs an
+        event and goes on waiting, writing nothing: the microcontroller's command
+        watchdog hands the motors to its fallback law (docs/protocol.md), which keeps the
+        rider upright and brings the vehicle to rest — a brake from the host would drop
+        them.  The pipeline sees the gap in the next sample's sequence number, so a replay
+        decides the same; after ``read_timeout_s`` the link counts as lost (TransportError)."""
         try:
             return self.hal.read(self._lost_after_s)
         except TransportError as err:
             first_error = err
-        self.hal.write(PwmCommand(last.seq, 0.0, 0.0, True))
         self._event(last.t_ns, 4, f"sample stream lost: no sample for {self._lost_after_s * 1000:.0f} ms "
-                                  "after this one; zero duty with brake", "loop")
+                                  "after this one; the device's watchdog and fallback have the motors", "loop")
         deadline = time.monotonic() + self.read_timeout_s
         while time.monotonic() < deadline and self._stop_calls < 2:
             try:
@@ -331,9 +336,13 @@ class RideLoop:
                     self.recorder.record_cycle(sample.t_ns, sample, out, timing, state, missed, late, request,
                                                dropped)
                     stats.record_ns.append(clock() - before)
+                previous_mode = mode
                 if out.decision.events or out.decision.mode != mode:
                     self._log_decision(sample.t_ns, out, mode)
                     mode = out.decision.mode
+                if mode == Mode.RUNNING and previous_mode == Mode.ARMING and sample.status & _FALLBACK:
+                    hal.arm()   # the handover: the device gives the motors back on ARM, then a command
+                    self._event(sample.t_ns, 2, "taking the motors back from the device's fallback (ARM)", "loop")
                 if overrun:
                     self._event(sample.t_ns, 3, f"deadline overrun: {latency / 1000:.0f} us > "
                                                 f"{self.deadline_ns / 1000:.0f} us", "loop")
@@ -345,6 +354,12 @@ class RideLoop:
                     stop = "fallen"
                     break
                 at_rest = mode == Mode.DISARMED and not out.decision.engaged
+                if at_rest and previous_mode in _STOPPING and not request:
+                    # the supervisor's shutdown (or the device's fallback) ended the ride at rest
+                    self._event(sample.t_ns, 2, "ride over: the supervisor brought the vehicle to rest and "
+                                                "disarmed", "loop")
+                    stop = "shutdown"
+                    break
                 if at_rest and (request or stats.cycles >= cycles):
                     # a vehicle at rest and disarmed when the ride time is over needs no stop cycles
                     self._event(sample.t_ns, 2, f"controlled stop complete: at rest and disarmed after "

@@ -33,7 +33,7 @@ from tools.options import (add_controller_options, add_vehicle_options, controll
 
 #: the exit status of each way a ride ends (the summary's ``stop``, :data:`replay.ride.STOPS`);
 #: 2 is bad input, before anything moves
-EXIT_STATUS = {"completed": 0, "operator": 0, "cut": 3, "fallen": 4, "link lost": 5, "log error": 6}
+EXIT_STATUS = {"completed": 0, "operator": 0, "cut": 3, "fallen": 4, "link lost": 5, "log error": 6, "shutdown": 7}
 assert set(EXIT_STATUS) == set(STOPS)
 EXIT_STATUS_HELP = """exit status (how the ride ended: the summary's "stop"):
   0  completed: ride time over, controlled stop to rest, disarmed
@@ -42,7 +42,8 @@ EXIT_STATUS_HELP = """exit status (how the ride ended: the summary's "stop"):
   3  cut:       the controlled stop did not finish within --stop-time, or a second Ctrl-C
   4  fallen:    the supervisor declared a fall
   5  link lost: the sample stream stopped or the link failed
-  6  log error: the log could not be written (--on-log-error disarm)"""
+  6  log error: the log could not be written (--on-log-error disarm)
+  7  shutdown:  a fault: the supervisor brought the vehicle to rest and disarmed (the events say why)"""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -51,7 +51,7 @@ def _ride(hal, duration, config=CFG):
         log.append(Cycle(s.t, s.pitch, s.speed, s.yaw, s.x, out.cycle.theta, out.cycle.c_delta, out.decision.mode,
                          out.decision.events, cmd.duty_left, cmd.duty_right, cmd.brake))
 
-    ride(hal, Pipeline(config), duration, watch)
+    ride(hal, Pipeline(config), duration, watch, stop_timeout_s=0.0)   # these rides are about the fault, not the end
     return log
 
 
