@@ -257,10 +257,11 @@ class SupervisorConfig:
                                                      "change, for a frozen tilt sensor (0.5°: the tilt ADC resolves "
                                                      "0.14° and healthy rides repeat a reading for at most 70 ms "
                                                      "and 0.17° of motion)", "rad", gt=0.0)
-    disagreement_masks_gyro: bool = _f(True, "on a gyro/tilt disagreement balance on the tilt sensor alone (True: "
-                                             "stops a biased gyro within shutdown_s for 60-85 kg riders) or stop on "
-                                             "both (False: a weak motor or a heavy rider disagree too, and the "
-                                             "tilt-only observer's nominal model holds neither)", "")
+    disagreement_masks_gyro: bool = _f(False, "on a gyro/tilt disagreement balance on the tilt sensor alone (True, "
+                                              "as before: stops a biased gyro in 4-6 s for 60-85 kg riders, but the "
+                                              "tilt-only observer's nominal model drops a 130 kg rider) or stop on "
+                                              "both (False: no fall; a 0.1 rad/s gyro bias then stops in 11-12 s)",
+                                       "", legacy=True)
     gyro_outliers_per_s: float = _f(5.0, "gyro spikes held by the estimator (filter.gyro_accel_max) at this rate, "
                                          "averaged over 1 s, are a fault: logged, speed limited, riding on (0 = off)",
                                     "1/s", min=0.0, legacy=0.0)

@@ -163,7 +163,8 @@ class SupervisorState(NamedTuple):
     averaged NIS, the last tilt reading [rad] with its repeats and the pitch motion [rad]
     the estimate showed meanwhile, consecutive cycles of a lost battery reading, and the
     device status bits of the last sample, the held gyro spikes per second (averaged
-    over 1 s) and the consecutive tilt samples the estimator refused (``tilt_refused``)."""
+    over 1 s), the consecutive tilt samples the estimator refused (``tilt_refused``) and
+    the last sample's lateness (``late_periods``)."""
 
     mode: Mode = Mode.DISARMED
     mode_cycles: int = 0
@@ -190,6 +191,7 @@ class SupervisorState(NamedTuple):
     device_status: int = 0
     gyro_spikes: float = 0.0
     tilt_refused: int = 0
+    late_periods: int = 0
 
 
 class SupervisorDecision(NamedTuple):
@@ -336,6 +338,12 @@ class Supervisor:
         status = inputs.device_status if c.device_status_check else 0
         if status != state.device_status:
             events = _status_events(state.device_status, status, engaged_before) or None
+        late = inputs.late_periods
+        if late >= c.stream_lost_periods > state.late_periods:
+            # a stalled stream's burst: logged; its commands are stale, but a short stall is
+            # bridged and a long one is the device's fallback (its status bits say so)
+            events = (events or []) + [SupervisorEvent(Level.WARNING, "stream_stalled",
+                                                       f"sample {late} periods late: the stream stalled")]
         if (tilt_flagged == n_fault or gyro_flagged == n_fault or pot_flagged == n_fault or nis_high == self._nis_cycles
                 or gyro_repeats == self._stuck_cycles > 0 or battery_v < c.battery_low_v or tilt_stuck
                 or battery_flagged == n_fault or status & _STATUS_BROWNOUT or spiking or tilt_refused == n_fault):
@@ -398,7 +406,7 @@ class Supervisor:
         new_state = SupervisorState(target, mode_cycles, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                     nis_high, faults, battery_v, shutdown_cycles, stopped_cycles, limit, integral,
                                     theta_ref, steer, fall_cycles, nis_mean, tilt, tilt_repeats, tilt_motion,
-                                    battery_flagged, status, gyro_spikes, tilt_refused)
+                                    battery_flagged, status, gyro_spikes, tilt_refused, late)
         return new_state, SupervisorDecision(target, duty_l, duty_r, brake, engaged, speed, limit, theta_ref, steer,
                                              tuple(events) if events else _NO_EVENTS)
 
@@ -479,10 +487,9 @@ class Supervisor:
         mode = state.mode
         samples_missed, late, stop = inputs.samples_missed, inputs.late_periods, inputs.stop_request
         fallback_began = status & _STATUS_FALLBACK and not state.device_status & _STATUS_FALLBACK
-        if samples_missed >= c.stream_lost_periods or late >= c.stream_lost_periods:
+        if samples_missed >= c.stream_lost_periods:
             if mode != _STREAM_LOST and mode != _FALLBACK:
-                return _STREAM_LOST, (f"no sample for {samples_missed} periods" if samples_missed >= c.stream_lost_periods
-                                      else f"sample {late} periods late (a stalled stream)")
+                return _STREAM_LOST, f"no sample for {samples_missed} periods"
         elif fallback_began and mode != _FALLBACK and mode != _FALLEN:
             return _FALLBACK, "the microcontroller balances on its own (it missed the host's commands)"
         elif _IS_ENGAGED[mode]:

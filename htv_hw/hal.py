@@ -13,6 +13,7 @@ magnitude = PWM duty, 1.0 = 100 %).
 from __future__ import annotations
 
 import importlib
+import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -101,6 +102,13 @@ class Hal(ABC):
             cmd = PwmCommand(cmd.seq, 0.0, 0.0, cmd.brake)
         self._last_seq = cmd.seq
         self._write(cmd)
+
+    def clock_ns(self) -> int:
+        """The host's clock for this link [ns]: when a sample arrived, when its command
+        was written (the ride loop's latency and each sample's lateness against its
+        device timestamp).  The monotonic wall clock; a simulation in simulated time
+        answers with its own."""
+        return time.perf_counter_ns()
 
     def arm(self) -> None:
         """Enable the H-bridges."""

@@ -290,7 +290,7 @@ class RideLoop:
         rate = pipeline.config.rate_hz
         cycles = int(round(duration_s * rate))
         stop_limit = int(round(self.stop_timeout_s * rate))
-        clock = time.perf_counter_ns
+        clock = hal.clock_ns            # the link's clock: wall time, or a simulation's own
         request = StopRequest.NONE
         stop = ""
         try:
@@ -332,10 +332,10 @@ class RideLoop:
                 timing = CycleTiming(arrival, written, arrival - previous_arrival if previous_arrival else 0,
                                      overrun)
                 if self.recorder is not None:
-                    before = clock()
+                    before = time.perf_counter_ns()   # the recorder's real cost on this thread
                     self.recorder.record_cycle(sample.t_ns, sample, out, timing, state, missed, late, request,
                                                dropped)
-                    stats.record_ns.append(clock() - before)
+                    stats.record_ns.append(time.perf_counter_ns() - before)
                 previous_mode = mode
                 if out.decision.events or out.decision.mode != mode:
                     self._log_decision(sample.t_ns, out, mode)

@@ -105,6 +105,12 @@ class SimHal(Hal):
             status |= Status.BRAKE
         return sample._replace(status=int(status))
 
+    def clock_ns(self) -> int:
+        """Paced: the wall clock.  In simulated time: the simulation's, as a host keeping
+        pace with the device sees it — the device clock of the newest sample made, so a
+        stall's held samples arrive late by the stall."""
+        return super().clock_ns() if self.paced else self.vehicle.device_ns
+
     def _pace(self) -> None:
         """Wait (sleep or spin) until the wall clock has caught up with the simulated time."""
         now = time.monotonic()

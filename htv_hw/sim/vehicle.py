@@ -251,6 +251,11 @@ class SimVehicle:
 
     # -- observation ------------------------------------------------------------------
     @property
+    def device_ns(self) -> int:
+        """The microcontroller's clock at the newest sample [ns] (its ``t_ns``)."""
+        return self._k * self.period_ns
+
+    @property
     def t(self) -> float:
         """Simulated time of the last sample [s] (the physics' clock: it waits while the
         vehicle stands on its stand)."""

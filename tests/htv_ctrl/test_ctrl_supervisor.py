@@ -153,7 +153,7 @@ def test_a_flagged_pitch_sensor_must_persist_for_sensor_fault_s_then_degrades(se
 def test_disagreement_distrusts_the_gyro_after_nis_s_of_slow_motion():
     n = cycles(SUP.nis_s)
     high = SUP.nis_threshold * 1.01
-    run = Run("supervisor.nis_filter_s=0").arm()      # each sample's NIS (the rule of format-2 logs)
+    run = Run("supervisor.nis_filter_s=0", "supervisor.disagreement_masks_gyro=true").arm()   # format 2 rules
     run.step(n=n - 1, cyc=cycle(nis=high))
     run.step()
     run.step(n=3 * n, cyc=cycle(nis=high, omega=SUP.nis_rate_max * 1.01))   # fast pitch motion: not counted
@@ -173,6 +173,7 @@ def test_the_averaged_nis_rides_out_single_outliers_and_catches_a_lasting_disagr
     assert run.state.mode == Mode.RUNNING and not run.state.faults
     run.step(n=cycles(SUP.nis_filter_s * 3 + SUP.nis_s), cyc=cycle(nis=2.0 * SUP.nis_threshold))
     assert run.state.mode == Mode.DEGRADED and "sensor_disagreement" in run.events()
+    assert run.sup.trusted(run.state, OK).gyro_ok       # stopping on both sensors (disagreement_masks_gyro false)
 
 
 def test_a_frozen_tilt_reading_while_the_vehicle_pitches_counts_as_failed():

@@ -80,7 +80,7 @@ def test_a_changed_measurement_value_is_a_mismatch(source, tmp_path):
 
 @pytest.mark.parametrize("status,found", [
     (int(Status.ARMED | Status.WATCHDOG_TRIPPED), "is ARMED and WATCHDOG_TRIPPED at once"),
-    (0x21, "has reserved bits 0x20 set"),
+    (0x81, "has reserved bits 0x80 set"),
 ])
 def test_an_implausible_sample_status_is_found(source, tmp_path, status, found):
     def change(m):
@@ -167,12 +167,12 @@ def test_two_messages_out_of_order_are_named_as_such(source, tmp_path):
 
 def test_htv_replay_check_prints_each_finding_in_one_line_and_exits_1(source, tmp_path):
     def change(m):
-        m["status"] = 0x40
+        m["status"] = 0x80
     path = edited(source, tmp_path, lf.TOPIC_SAMPLE, EDITED, change, crc=True).path
     proc = htv("replay", str(path), "--check")
     assert proc.returncode == 1, proc.stdout + proc.stderr
     lines = [line for line in proc.stdout.splitlines() if line.startswith("INTEGRITY")]
-    assert lines == [f"INTEGRITY (status) cycle {EDITED}: sample status 0x40 has reserved bits 0x40 set"]
+    assert lines == [f"INTEGRITY (status) cycle {EDITED}: sample status 0x80 has reserved bits 0x80 set"]
     proc = htv("replay", str(path), "--check", "--json")
     assert json.loads(proc.stdout)["findings"][0]["kind"] == "status" and proc.returncode == 1
 

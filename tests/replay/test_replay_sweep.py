@@ -62,9 +62,10 @@ def test_a_healthy_stand_ride_stays_up_and_is_never_driven_on_the_ground(result)
         assert ride["max_abs_true_pitch_deg"] < 5.0
         assert ride["time_to_rest_s"] is None           # no fault, no time to rest
         assert ride["est_rms_error_deg"] < 3.0          # the estimate follows the truth
-        # the ride ends with the loop's safe stop: one cut, at the last sample's speed, slow in a stand ride
-        assert [c["cause"] for c in ride["cuts"]] == ["ride end"]
-        assert ride["cuts"][0]["t_s"] == pytest.approx(6.0) and ride["max_cut_speed_mps"] < sweep.CUT_SPEED_MPS
+        # the ride ends with a controlled stop: the motors go off once, slowly, when the supervisor disarms
+        # at rest or when the stop's time is up (the 95 kg rider's sway outlasts it: an open item)
+        assert len(ride["cuts"]) == 1 and ride["cuts"][0]["cause"] in ("DISARMED", "ride end")
+        assert ride["cuts"][0]["t_s"] > 6.0 and ride["max_cut_speed_mps"] < sweep.CUT_SPEED_MPS
         assert ride["gains_start"]["pitch"]["kp_hat"] == pytest.approx(ride["gains_end"]["pitch"]["kp_hat"],
                                                                        rel=0.01)
 
@@ -232,7 +233,7 @@ def test_named_controllers():
 
 def test_the_fixed_controller_rides_on_its_start_gains():
     ride = sweep.run_ride(sweep.SweepTask(rider_of(120, 1.75), "lean-and-turn", "none", 0, "fixed", 4.0))
-    assert ride["error"] is None and ride["cycles"] == 800
+    assert ride["error"] is None and ride["cycles"] >= 800       # 4 s, then the controlled stop
     assert ride["gains_end"] == ride["gains_start"] == sweep.run_ride(
         sweep.SweepTask(rider_of(120, 1.75), "lean-and-turn", "none", 0, "default", 0.1))["gains_start"]
 

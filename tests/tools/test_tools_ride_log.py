@@ -45,7 +45,7 @@ def test_a_simulated_ride_log_carries_the_truth_and_still_replays_exactly(tmp_pa
     path = tmp_path / "pushed.mcap"
     proc = htv("ride", "--duration", "10", "--fast", "--fault", "frames:drop=0.02@0", "--fault",
                "chassis:push=800@6", "--out", str(path), "--json")
-    assert proc.returncode == 1, proc.stderr          # the push topples it: a fault
+    assert proc.returncode == 4, proc.stderr          # the push topples it: fallen
     log = RideLog.open(path)
     validator = jsonschema.Draft202012Validator(logformat.CHANNEL_BY_TOPIC[logformat.TOPIC_TRUTH].schema)
     truth = list(log.messages(logformat.TOPIC_TRUTH))

@@ -15,7 +15,7 @@ from cli_runner import htv
 
 def test_a_short_sweep_prints_its_rides_and_totals_and_writes_its_report(tmp_path):
     rider = tmp_path / "heavy.toml"
-    rider.write_text("mass = 130\nheight = 1.95\n")
+    rider.write_text("mass = 120\nheight = 1.85\n")
     report = tmp_path / "report"
     args = ["sweep", "--riders", f"45,{rider}", "--heights", "1.55", "--scenarios", "stand", "--faults",
             "none;chassis:push=-800@2", "--seeds", "0", "--duration", "4", "--jobs", "2", "--report", str(report)]
@@ -25,7 +25,7 @@ def test_a_short_sweep_prints_its_rides_and_totals_and_writes_its_report(tmp_pat
     jsonschema.validate(result, RESULT_SCHEMA)
     rides = result["rides"]
     assert [(r["rider_kg"], r["height_m"], r["fault"]) for r in rides] == [
-        (45, 1.55, "none"), (45, 1.55, "chassis:push=-800@2"), (130, 1.95, "none"), (130, 1.95, "chassis:push=-800@2")]
+        (45, 1.55, "none"), (45, 1.55, "chassis:push=-800@2"), (120, 1.85, "none"), (120, 1.85, "chassis:push=-800@2")]
     pushed = [r for r in rides if r["fault"] != "none"]
     assert all(r["fell"] and r["fell_at_s"] > 2.0 for r in pushed)
     assert result["totals"]["rides"] == 4 and result["totals"]["falls"] == 2
