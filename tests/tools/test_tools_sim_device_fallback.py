@@ -48,4 +48,5 @@ def test_a_host_stopped_for_2_s_mid_ride_leaves_the_vehicle_at_rest_upright(tmp_
     assert not state["fallen"]
     assert abs(state["pitch"]) < math.radians(15.0) and abs(state["speed"]) < 0.1
     assert truth["watchdog_trips"] >= 1
-    assert truth["mcu_phase"] == "STANDING"                  # balanced by the device, at rest
+    # balanced by the device to rest (STANDING), or taken back by the host once it heard it again (ARMED)
+    assert truth["mcu_phase"] in ("STANDING", "ARMED")
