@@ -277,11 +277,9 @@ class ControllerConfig:
         return 1.0 / self.rate_hz
 
     def with_settings(self, assignments: list[str]) -> "ControllerConfig":
-        """A copy with ``--set KEY=VALUE`` assignments applied, each validated."""
-        cfg = self
-        for assignment in assignments:
-            cfg = configio.set_dotted(cfg, assignment)
-        return cfg
+        """A copy with ``--set KEY=VALUE`` assignments applied, each validated (a key
+        given twice is an error)."""
+        return configio.set_all(self, assignments)
 
     def to_toml(self) -> str:
         """The TOML text of this configuration."""

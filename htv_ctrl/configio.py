@@ -5,7 +5,8 @@ A config section is a frozen dataclass whose fields carry ``metadata`` with any 
 ``unit`` and ``doc``, and ``legacy``.  :func:`from_dict` builds a section from a plain dict, refusing
 unknown keys and values of the wrong type or out of range with a ConfigError that
 names the dotted key; :func:`to_dict` is its inverse; :func:`set_dotted` applies one
-command-line ``key=value`` (``--set pitch.omega_n=6``).  A section may define
+command-line ``key=value`` (``--set pitch.omega_n=6``), :func:`set_all` a list of them
+(each key once).  A section may define
 ``check(self, path)`` for rules across its fields; it runs after the fields passed
 (:func:`require_increasing` is the common one: "these fields must increase").
 
@@ -88,6 +89,9 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
         if option is str and isinstance(value, str):
             return value
     expected = " or ".join(_describe(o) for o in options)
+    if isinstance(value, str) and str not in options:
+        raise ConfigError(f"{key} must be {expected}, got the string {value!r} (write a number or true/false "
+                          "without quotes)")
     raise ConfigError(f"{key} must be {expected}, got {value!r}")
 
 
@@ -158,6 +162,8 @@ def from_dict(cls: type[T], data: dict[str, Any], path: str = "", base: Any = No
                 kwargs[name] = from_dict(tp, {}, key + ".", default, legacy=True)
             elif default is not dataclasses.MISSING:
                 kwargs[name] = default
+            else:
+                raise ConfigError(f"missing key {key} (it has no default)")
             continue
         value = data[name]
         if is_section:
@@ -192,6 +198,8 @@ def load_toml(cls: type[T], path: str | Path) -> T:
         text = Path(path).read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"cannot read config {path}: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"config {path} is not UTF-8 text (byte {err.start}); TOML files are UTF-8") from None
     return loads_toml(cls, text, str(path))
 
 
@@ -201,19 +209,46 @@ def dumps_toml(obj: Any) -> str:
 
 
 def _parse_scalar(text: str) -> Any:
-    """A command-line value: TOML syntax first (6, -4.3, true, "x"), else a bare string."""
+    """A command-line value: TOML syntax first (6, -4.3, true, "x"), then any spelling of
+    a float Python reads (NaN, Infinity: refused later as non-finite, like TOML's nan),
+    else a bare string."""
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
         return text
 
 
-def set_dotted(obj: T, assignment: str) -> T:
-    """``obj`` with one ``dotted.key=value`` applied (e.g. ``pitch.omega_n=6``)."""
+def split_assignment(assignment: str) -> tuple[str, str]:
+    """(key, value text) of one ``--set KEY=VALUE``, or ConfigError."""
     key, sep, text = assignment.partition("=")
     key = key.strip()
     if not sep or not key:
         raise ConfigError(f"--set needs KEY=VALUE, got {assignment!r}")
+    return key, text
+
+
+def set_all(obj: T, assignments: list[str]) -> T:
+    """``obj`` with every ``dotted.key=value`` of ``assignments`` applied in turn
+    (:func:`set_dotted`); a key given twice is a ConfigError naming both assignments."""
+    seen: dict[str, str] = {}
+    for assignment in assignments:
+        key, _ = split_assignment(assignment)
+        if key in seen:
+            raise ConfigError(f"{key} is set twice: {seen[key]!r} and {assignment!r} (--filter sets filter.kind, "
+                              "--rate sets rate_hz)")
+        seen[key] = assignment
+    for assignment in assignments:
+        obj = set_dotted(obj, assignment)
+    return obj
+
+
+def set_dotted(obj: T, assignment: str) -> T:
+    """``obj`` with one ``dotted.key=value`` applied (e.g. ``pitch.omega_n=6``)."""
+    key, text = split_assignment(assignment)
     data = to_dict(obj)
     node = data
     parts = key.split(".")

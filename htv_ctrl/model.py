@@ -44,7 +44,7 @@ The yaw formulas (A66, B6 through p) are the same in both and are exact.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -285,13 +285,17 @@ class Rider:
     Anthropometric shape (assumptions, fitted once to Table 2 for the 85 kg rider):
     CG at 0.55·height above the soles; pitch radius of gyration about the CG
     ``pitch_gyration``·height; yaw radius of gyration ``yaw_gyration``·height.
+    The bounds (checked when a rider is read from a file, :func:`load_rider`) are those
+    of an adult standing upright.
     """
 
-    mass: float
-    height: float
+    mass: float = field(metadata=configio.bounds(20.0, 200.0, "kg", "rider mass"))
+    height: float = field(metadata=configio.bounds(1.0, 2.3, "m", "rider height"))
     name: str = ""
-    pitch_gyration: float = 0.3667
-    yaw_gyration: float = 0.0538
+    pitch_gyration: float = field(default=0.3667, metadata=configio.bounds(
+        0.15, 0.6, "1", "pitch radius of gyration about the CG, as a fraction of the height"))
+    yaw_gyration: float = field(default=0.0538, metadata=configio.bounds(
+        0.02, 0.3, "1", "yaw radius of gyration, as a fraction of the height"))
 
 
 #: The riders of §4: 85 kg and 60 kg (text), 87 kg / 185 cm (Figs 11 and 13).
@@ -349,10 +353,6 @@ def load_rider(path: str) -> Rider:
     """A rider from a TOML file with ``mass`` [kg] and ``height`` [m] (and optionally
     ``name``, ``pitch_gyration``, ``yaw_gyration``)."""
     try:
-        rider = configio.load_toml(Rider, path)
+        return configio.load_toml(Rider, path)
     except ConfigError as err:
         raise ConfigError(f"rider file {path}: {err}") from None
-    if not (20.0 <= rider.mass <= 200.0 and 1.0 <= rider.height <= 2.3):
-        raise ConfigError(f"rider file {path}: mass must be 20-200 kg and height 1.0-2.3 m, "
-                          f"got {rider.mass} kg, {rider.height} m")
-    return rider
