@@ -75,8 +75,8 @@ class CanHal(Hal):
             if sample is not None:
                 return sample
         if frames_seen == 0:
-            raise TransportError(f"CAN bus {self.name} quiet for {timeout_s:g} s")
-        raise TransportError(f"CAN bus {self.name}: no complete sample in {timeout_s:g} s "
+            raise TransportError(f"CAN bus {self.name} quiet for {timeout_s:.3g} s")
+        raise TransportError(f"CAN bus {self.name}: no complete sample in {timeout_s:.3g} s "
                              f"({frames_seen} frames, {self.stats.frames_bad} rejected "
                              "since open)")
 
@@ -118,7 +118,7 @@ def open_can(rest: str, *, rate_hz: float = 200.0, bitrate: int = 500_000,
     The string is split at its first colon only, so the channel may itself contain
     colons or ``@`` (``slcan:/dev/ttyACM0@115200``).  ``rate_hz`` declared sample rate
     [Hz]; ``bitrate`` bus bit rate [bit/s] (default 500 kbit/s; use 1 Mbit/s at 1 kHz,
-    see docs/protocol-can.md); ``send_timeout_s`` see :class:`CanHal`;
+    see "Bus load" in docs/protocol.md); ``send_timeout_s`` see :class:`CanHal`;
     ``receive_own_messages`` as in python-can; further keyword options go to
     ``can.Bus`` unchanged
     (e.g. ``sleep_after_open=0`` for slcan adapters that do not reset on open).

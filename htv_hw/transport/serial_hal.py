@@ -95,7 +95,7 @@ class SerialHal(Hal):
                     return self._samples.popleft()
             wait_s = deadline - time.monotonic()
             if wait_s <= 0:
-                raise TransportError(f"no sample from serial:{self.url} for {timeout_s:g} s")
+                raise TransportError(f"no sample from serial:{self.url} for {timeout_s:.3g} s")
 
     def _send(self, frame: bytes) -> None:
         try:
