@@ -108,13 +108,15 @@ class RideLoop:
     written; by default a write failure is an event and the ride goes on.
     ``read_timeout_s``: when no sample arrives for this long the ride ends as a lost
     stream (default 0.5 s); the motors are stopped long before, after the supervisor's
-    ``stream_lost_periods`` (see :meth:`_await_sample`)."""
+    ``stream_lost_periods`` (see :meth:`_await_sample`).  ``first_read_timeout_s``: how
+    long to wait for the very first sample, before anything is armed (default
+    ``read_timeout_s``; longer lets the host start before the device)."""
 
     def __init__(self, hal: Hal, pipeline: Pipeline, recorder: Recorder | None = None,
                  status: Callable[[str], None] | None = None, status_interval_s: float = 1.0,
                  read_timeout_s: float | None = None,
                  on_cycle: Callable[[int, PipelineOutput], None] | None = None,
-                 disarm_on_log_error: bool = False) -> None:
+                 disarm_on_log_error: bool = False, first_read_timeout_s: float | None = None) -> None:
         rate = pipeline.config.rate_hz
         if abs(hal.rate_hz - rate) > 1e-9 * rate:
             raise ConfigError(f"the backend samples at {hal.rate_hz:g} Hz but the controller is configured for "
@@ -125,6 +127,7 @@ class RideLoop:
         self.status = status
         self.status_interval_ns = int(status_interval_s * 1e9)
         self.read_timeout_s = read_timeout_s if read_timeout_s is not None else 0.5
+        self.first_read_timeout_s = first_read_timeout_s if first_read_timeout_s is not None else self.read_timeout_s
         self._lost_after_s = pipeline.config.supervisor.stream_lost_periods / rate
         self.on_cycle = on_cycle
         self.disarm_on_log_error = disarm_on_log_error
@@ -168,7 +171,8 @@ class RideLoop:
                 return self.hal.read(min(self._lost_after_s, max(deadline - time.monotonic(), 1e-3)))
             except TransportError as err:
                 first_error = err
-        raise TransportError(f"{first_error} (no sample for {self.read_timeout_s:g} s)")
+        raise TransportError(f"sample stream lost: no sample for {self.read_timeout_s:g} s after sequence number "
+                             f"{last.seq} (the backend: {first_error})")
 
     def _status_line(self, started_ns: int, now_ns: int, worst_ns: int, out: PipelineOutput) -> str:
         s = self.stats
@@ -185,7 +189,7 @@ class RideLoop:
         cycles = int(round(duration_s * rate))
         clock = time.perf_counter_ns
         try:
-            sample = hal.read(self.read_timeout_s)   # the first sample may take its time
+            sample = hal.read(self.first_read_timeout_s)   # the first sample may take its time
             arrival = clock()
             started = last_status = arrival
             previous_arrival = 0
