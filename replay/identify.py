@@ -277,7 +277,7 @@ class Excitation:
         """(e_θ, e_δ) [N·m] for cycles 0 … ⌈stop_s·rate⌉ at ``rate_hz`` [Hz] (zero after)."""
         if not 2.0 * self.band_hz[1] < rate_hz:
             raise ConfigError(f"excitation band up to {self.band_hz[1]:g} Hz is above the Nyquist frequency "
-                              f"of {rate_hz:g} Hz")
+                              f"of {rate_hz / 2:g} Hz (half the {rate_hz:g} Hz control rate)")
         n = int(math.ceil(self.stop_s * rate_hz)) + 1
         t = np.arange(n) / rate_hz
         active = (t >= self.start_s) & (t <= self.stop_s)
@@ -592,7 +592,7 @@ def _channel_fit(channel: str, names: tuple[str, ...], ride: RideArrays, usable:
     bad_before = np.concatenate([[0], np.cumsum(~usable)])
     rows = bad_before[c + h + 1] - bad_before[c - h] == 0
     if rows.sum() < 20:
-        raise IdentificationError(f"{channel}: only {int(rows.sum())} usable windows in {window[0]:g}-{window[1]:g} s "
+        raise IdentificationError(f"{channel}: only {int(rows.sum())} usable windows in {seconds_span(*window)} "
                                   "of ride time (the vehicle must roll at the minimum wheel speed)")
     used = c[rows]
     basis = _spline_basis(ride.t, ride.t[used[0] - h], ride.t[used[-1] + h], knot_s)
@@ -635,6 +635,11 @@ def _yaw_fit(ride: RideArrays, known: KnownParameters, usable: np.ndarray, half:
                         physical, 0.0)
 
 
+def seconds_span(start: float, stop: float) -> str:
+    """``start`` to ``stop`` [s] as a person reads it: "−5 to 3 s" (a true minus sign)."""
+    return f"{start:g} to {stop:g} s".replace("-", "\u2212")
+
+
 def identify(ride: RideArrays, known: KnownParameters | None = None, window: tuple[float, float] | None = None,
              window_samples: int = 20, disturbance_knot_s: float = 2.0,
              min_wheel_speed: float = 0.3) -> Identification:
@@ -648,9 +653,14 @@ def identify(ride: RideArrays, known: KnownParameters | None = None, window: tup
     wheel speed commands exceed it are used — at rest the Coulomb friction holds the
     wheel base and the plant is the fixed-axle one.  See the module docstring."""
     known = KnownParameters.from_config(ControllerConfig()) if known is None else known
+    period = float(ride.t[1] - ride.t[0]) if len(ride) > 1 else 0.0
+    span = (float(ride.t[0]), float(ride.t[-1]) + period)  # the last cycle's period included
     window = (float(ride.t[0]), float(ride.t[-1])) if window is None else (float(window[0]), float(window[1]))
     if not window[0] < window[1]:
-        raise ConfigError(f"identification window must have start < end, got {window[0]:g}..{window[1]:g} s")
+        raise ConfigError(f"identification window must have start < end (T0 < T1), got {seconds_span(*window)}")
+    if not (span[0] <= window[0] and window[1] <= span[1]):
+        raise ConfigError(f"identification window {seconds_span(*window)} is not within the ride's data, "
+                          f"{seconds_span(*span)}")
     if not (isinstance(window_samples, int) and window_samples >= 4 and window_samples % 2 == 0):
         raise ConfigError(f"identification window_samples must be an even integer >= 4, got {window_samples!r}")
     if not disturbance_knot_s > 0:
@@ -687,9 +697,15 @@ def identify_log(ride, known: KnownParameters | None = None, window: tuple[float
         raise IdentificationError(f"ride log {ride.path} has no excitation: an ordinary ride does not identify the "
                                   "plant (the rider's lean is not measured); record one with htv ride --excite")
     known = KnownParameters.from_config(ride.config, ride.devices) if known is None else known
+    arrays = RideArrays.from_log(ride)
+    if window is None:  # the excitation's window, as far as the log has data (a log may stop early)
+        last = float(arrays.t[-1]) + 1.0 / ride.config.rate_hz
+        window = (max(excitation.window[0], float(arrays.t[0])), min(excitation.window[1], last))
+        if not window[0] < window[1]:
+            raise IdentificationError(f"ride log {ride.path}: its data ({seconds_span(arrays.t[0], last)}) "
+                                      f"misses the excitation's window {seconds_span(*excitation.window)}")
     try:
-        return identify(RideArrays.from_log(ride), known, excitation.window if window is None else window,
-                        **settings)
+        return identify(arrays, known, window, **settings)
     except IdentificationError as err:
         raise IdentificationError(f"ride log {ride.path}: {err}") from None
 

@@ -223,7 +223,7 @@ def test_channels_of_different_lengths_are_refused():
 
 def test_a_window_where_the_vehicle_does_not_roll_is_refused(identified):
     sim, _ = identified["60", 1]
-    with pytest.raises(IdentificationError, match="pitch: only 0 usable windows in 0-1.5 s") as err:
+    with pytest.raises(IdentificationError, match="pitch: only 0 usable windows in 0 to 1.5 s") as err:
         identify(sim.arrays, window=(0.0, 1.5))
     assert _one_line(err.value)
 

@@ -114,8 +114,18 @@ def test_a_log_too_short_to_identify_is_refused(tmp_path):
 
 def test_a_window_outside_the_ride_is_refused(excited):
     ride = engine.load_ride(RideLog.open(excited[0]))
-    with pytest.raises(IdentificationError, match="pitch: only 0 usable windows in 40-50 s"):
+    with pytest.raises(ConfigError, match="identification window 40 to 50 s is not within the ride's data, "
+                                          "0 to 30.5 s"):
         identify_log(ride, window=(40.0, 50.0))
+
+
+def test_a_log_that_stops_before_the_excitation_is_refused(tmp_path):
+    path = tmp_path / "early.mcap"
+    excitation = Excitation(start_s=3.0, stop_s=4.0, ramp_s=0.1, seed=1)
+    _record(path, ExcitedPipeline(ControllerConfig(), excitation), 1.0, excitation)
+    with pytest.raises(IdentificationError, match=r"its data \(0 to 1 s\) misses the excitation's window "
+                                                  "3 to 4 s"):
+        identify_log(engine.load_ride(RideLog.open(path)))
 
 
 def test_a_what_if_of_no_duration_is_refused(excited):
@@ -156,7 +166,7 @@ def test_an_invalid_excitation_record_is_a_log_format_error(excited, tmp_path):
 @pytest.mark.parametrize("data,message", [
     ({"seed": 1.5}, r"excitation.seed must be int, got 1.5"),
     ({"band_hz": [1.0]}, r"excitation.band_hz must be 2 values \[float, float\], got \[1.0\]"),
-    ({"band_hz": [1.0, "4"]}, r"excitation.band_hz\[1\] must be float, got '4'"),
+    ({"band_hz": [1.0, "4"]}, r"excitation.band_hz\[1\] must be float, got the string '4'"),
     ({"band_hz": [1.0, float("inf")]}, r"excitation.band_hz must be a finite number"),
     ({"pitch_torque_rms": "6"}, "excitation.pitch_torque_rms must be float"),
     ({"ramp_s": -1.0}, "excitation.ramp_s must be >= 0.0"),
