@@ -218,7 +218,7 @@ def run_metrics(t_s: np.ndarray, run: Run) -> dict:
 def metrics_document(ride: LoggedRide, runs: dict[str, Run], t_s: np.ndarray) -> dict:
     """The :data:`METRICS_JSON` object: ``log``, ``cycles``, ``duration_s``, ``changed``
     {dotted key: [logged, what-if]}, ``units``, and ``runs`` {name: {``source``,
-    ``filter``, ``pitch``, ``yaw``, ``max_abs_duty``, ``mode_changes``}} (non-finite
+    ``filter``, ``configuration`` (:func:`configuration_label`), ``pitch``, ``yaw``, ``max_abs_duty``, ``mode_changes``}} (non-finite
     numbers as their names)."""
     def clean(node):
         if isinstance(node, dict):
@@ -231,7 +231,15 @@ def metrics_document(ride: LoggedRide, runs: dict[str, Run], t_s: np.ndarray) ->
             "units": {"iae": "rad*s", "peak_abs": "rad", "rms": "rad", "control_effort": "N^2*m^2*s",
                       "max_abs_duty": "1", "mode_changes": "1"},
             "runs": {name: {"source": run.source, "filter": run.config.filter.kind,
+                            "configuration": configuration_label(ride.config, run.config),
                             **clean(run_metrics(t_s, run))} for name, run in runs.items()}}
+
+
+def configuration_label(logged, config) -> str:
+    """Which configuration a run uses, in words: "as logged", or the keys where it
+    differs from the ``logged`` one (``pitch.omega_n=6, filter.kind=lpf``)."""
+    changes = config_differences(logged, config)
+    return ", ".join(f"{key}={new!r}" for key, (_, new) in changes.items()) or "as logged"
 
 
 def metrics_markdown(document: dict) -> str:
@@ -251,11 +259,12 @@ def metrics_markdown(document: dict) -> str:
             m = run[channel]
             lines.append(f"| {name} | {run['filter']} | {channel} | {number(m['iae'], deg)} | "
                          f"{number(m['peak_abs'], deg)} | {number(m['rms'], deg)} | {number(m['control_effort'])} |")
-    lines += ["", "| run | source | max abs duty left | max abs duty right | mode changes |", "|---|---|---:|---:|---:|"]
+    lines += ["", "| run | source | configuration | max abs duty left | max abs duty right | mode changes |",
+              "|---|---|---|---:|---:|---:|"]
     for name, run in document["runs"].items():
         duty = run["max_abs_duty"]
-        lines.append(f"| {name} | {run['source']} | {number(duty['duty_left'])} | {number(duty['duty_right'])} | "
-                     f"{run['mode_changes']} |")
+        lines.append(f"| {name} | {run['source']} | {run['configuration']} | {number(duty['duty_left'])} | "
+                     f"{number(duty['duty_right'])} | {run['mode_changes']} |")
     return "\n".join(lines) + "\n"
 
 

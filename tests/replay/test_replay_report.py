@@ -58,6 +58,17 @@ def test_metrics_json_holds_every_run_channel_and_key_as_finite_numbers(report_d
     assert runs["lpf"]["pitch"]["iae"] != runs["kalman"]["pitch"]["iae"]
 
 
+def test_metrics_md_says_which_configuration_each_run_uses(report_dir):
+    document = json.loads((report_dir / report.METRICS_JSON).read_text())
+    labels = {name: run["configuration"] for name, run in document["runs"].items()}
+    assert labels["original"] == "as logged" and labels["replayed"] == "pitch.omega_n=6.0"
+    assert labels["lpf"] == "filter.kind='lpf'"
+    table = (report_dir / report.METRICS_MD).read_text()
+    assert "| configuration |" in table
+    for name, label in labels.items():
+        assert f"| {name} | {document['runs'][name]['source']} | {label} |" in table
+
+
 def test_metrics_markdown_is_a_table_with_a_row_per_run_and_channel(report_dir):
     lines = (report_dir / report.METRICS_MD).read_text().splitlines()
     rows = [line for line in lines if line.startswith("|")]
