@@ -295,6 +295,10 @@ def build_problem(arrays: RideArrays, identification: Identification, config: Co
                        space or SearchSpace.around(config), objective, logged)
 
 
+#: how near a bound of the search box a tuned parameter counts as on it (TuneResult.on_bounds)
+BOUND_SHARE = 0.01
+
+
 @dataclass(frozen=True, eq=False)
 class TuneResult:
     """The ``problem``, the ``tuned`` configuration, ``before``/``after`` summaries
@@ -321,7 +325,21 @@ class TuneResult:
             "generations": self.generations, "evaluations": self.evaluations,
             "model_rerun": model_rerun(p),
             "before": self.before, "after": self.after,
+            "on_bounds": self.on_bounds(),
         }
+
+    def on_bounds(self, share: float = BOUND_SHARE) -> list[dict]:
+        """The tuned parameters that sit on a bound of the search box: within ``share``
+        of the bound (relative to the bound's size, or to the box's width when that is
+        larger — a bound at 0).  Each as {"parameter", "value", "bound", "side"}; an
+        optimum there may lie outside the box."""
+        found = []
+        for (channel, key), (low, high) in self.problem.space.bounds.items():
+            value = getattr(getattr(self.tuned, channel), key)
+            for side, bound in (("lower", low), ("upper", high)):
+                if abs(value - bound) <= share * max(abs(bound), high - low):
+                    found.append({"parameter": f"{channel}.{key}", "value": value, "bound": bound, "side": side})
+        return found
 
 
 def summarise(problem: TuneProblem, config: ControllerConfig, scalar: bool = True) -> dict:
@@ -432,6 +450,15 @@ def tune_log(path, objective: str = "iae", seed: int = 0, maxiter: int = 30, pop
 
 
 # -- the report -------------------------------------------------------------------------------
+def bounds_sentence(on_bounds: list[dict]) -> str | None:
+    """One sentence naming the parameters of :meth:`TuneResult.on_bounds`, or None."""
+    if not on_bounds:
+        return None
+    return ("On a bound of the search box (the optimum may lie outside it): "
+            + ", ".join(f"{b['parameter']} {b['value']:.4g} ({b['side']} bound {b['bound']:.4g})" for b in on_bounds)
+            + ".")
+
+
 def markdown(result: TuneResult) -> str:
     """The before/after report as Markdown."""
     doc = result.document()
@@ -448,6 +475,9 @@ def markdown(result: TuneResult) -> str:
              + ", ".join(f"{c} rms difference {m['rms_difference_deg']:.3g} deg (logged rms {m['rms_logged_deg']:.3g} "
                          f"deg), correlation {m['correlation']:.3f}" for c, m in doc["model_rerun"].items()) + ".", "",
              "| | before | after |", "|---|---|---|"]
+    on_bounds = bounds_sentence(doc["on_bounds"])
+    if on_bounds is not None:
+        lines[-2:-2] = [on_bounds, ""]
     b, a = doc["before"], doc["after"]
 
     def fmt(v) -> str:
