@@ -26,6 +26,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from htv_ctrl.errors import ConfigError, HtvError
 from replay.progress import bar
@@ -123,6 +124,9 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
     log = RideLog.open(task.log)
     ride = engine.load_ride(log)
     config = whatif.whatif_config(ride.config, task.settings, task.filter_kind) if task.whatif else ride.config
+    if config.rate_hz != ride.config.rate_hz:
+        raise ConfigError(f"--set rate_hz={config.rate_hz:g} contradicts the log, recorded at {ride.config.rate_hz:g} "
+                          "Hz: a replay runs at the rate of its samples")
     loaded = time.perf_counter()
     # the report's extra filter runs replay in forked workers while this replay runs
     filter_runs = report.start_filter_runs(ride, config) if task.report is not None else None
@@ -159,39 +163,56 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
 
 
 # -- runners --------------------------------------------------------------------------------
-def run_serial(tasks: list[ReplayTask], show: bool | None = None) -> list[dict]:
+#: called with each log's index in the batch and its result as soon as it is done (in the
+#: order they finish)
+OnResult = Callable[[int, dict], None]
+
+
+def ignore(index: int, result: dict) -> None:
+    """The default OnResult: nothing to do with a result until the batch is over."""
+
+
+def run_serial(tasks: list[ReplayTask], show: bool | None = None, on_result: OnResult = ignore) -> list[dict]:
     """Every task in this process, in order (a single log gets a bar over its cycles,
     several a bar over the logs)."""
     if len(tasks) == 1:
-        return [replay_log(tasks[0], show)]
+        results = [replay_log(tasks[0], show)]
+        on_result(0, results[0])
+        return results
     logs = bar(len(tasks), "replay", "log", show)
     results = []
-    for task in tasks:
-        results.append(replay_log(task))
-        logs.update(1)
-    logs.close()
-    return results
-
-
-def _gather(futures: list, completed, show: bool | None) -> list[dict]:
-    """The results of ``futures`` in their order, collected as ``completed(futures)``
-    yields them, with a bar over the logs."""
-    index = {future: i for i, future in enumerate(futures)}
-    results: list = [None] * len(futures)
-    logs = bar(len(futures), "replay", "log", show)
     try:
-        for future in completed(futures):
-            results[index[future]] = future.result()
+        for task in tasks:
+            results.append(replay_log(task))
             logs.update(1)
+            on_result(len(results) - 1, results[-1])
     finally:
         logs.close()
     return results
 
 
-def run_pool(tasks: list[ReplayTask], jobs: int, show: bool | None = None) -> list[dict]:
+def _gather(futures: list, completed, show: bool | None, on_result: OnResult = ignore) -> list[dict]:
+    """The results of ``futures`` in their order, collected as ``completed(futures)``
+    yields them (each handed to ``on_result`` then), with a bar over the logs."""
+    index = {future: i for i, future in enumerate(futures)}
+    results: list = [None] * len(futures)
+    logs = bar(len(futures), "replay", "log", show)
+    try:
+        for future in completed(futures):
+            i = index[future]
+            results[i] = future.result()
+            logs.update(1)
+            on_result(i, results[i])
+    finally:
+        logs.close()
+    return results
+
+
+def run_pool(tasks: list[ReplayTask], jobs: int, show: bool | None = None,
+             on_result: OnResult = ignore) -> list[dict]:
     """Every task in a pool of ``jobs`` worker processes; results in task order."""
     with ProcessPoolExecutor(max_workers=min(jobs, len(tasks))) as pool:
-        return _gather([pool.submit(replay_log, task) for task in tasks], as_completed, show)
+        return _gather([pool.submit(replay_log, task) for task in tasks], as_completed, show, on_result)
 
 
 def check_scheduler_address(address: str) -> str:
@@ -203,7 +224,7 @@ def check_scheduler_address(address: str) -> str:
 
 
 def run_dask(tasks: list[ReplayTask], address: str, show: bool | None = None,
-             timeout_s: float = CONNECT_TIMEOUT_S) -> list[dict]:
+             timeout_s: float = CONNECT_TIMEOUT_S, on_result: OnResult = ignore) -> list[dict]:
     """Every task on the Dask distributed scheduler at ``address`` (``tcp://HOST:PORT``);
     results in task order.  The workers open the logs and write the outputs by the
     paths given, so on a cluster those must be paths every worker can reach (absolute,
@@ -224,25 +245,25 @@ def run_dask(tasks: list[ReplayTask], address: str, show: bool | None = None,
     try:
         # pure=False: the same log given twice is two jobs (two futures, two results)
         return _gather(client.map(replay_log, tasks, pure=False),
-                       lambda futures: dask_completed(futures, loop=client.loop), show)
+                       lambda futures: dask_completed(futures, loop=client.loop), show, on_result)
     finally:
         client.close()
 
 
 def run_batch(tasks: list[ReplayTask], jobs: int = 1, scheduler: str | None = None,
-              show: bool | None = None) -> list[dict]:
+              show: bool | None = None, on_result: OnResult = ignore) -> list[dict]:
     """``tasks`` on the Dask ``scheduler`` when given, else in ``jobs`` processes
-    (1: this one).  Raises :class:`ConfigError` for ``jobs`` < 1 or both ``jobs`` > 1 and
-    a scheduler."""
+    (1: this one); ``on_result`` gets each log's result as it finishes.  Raises
+    :class:`ConfigError` for ``jobs`` < 1 or both ``jobs`` > 1 and a scheduler."""
     if jobs < 1:
         raise ConfigError(f"--jobs {jobs}: give at least 1")
     if scheduler is not None:
         if jobs != 1:
             raise ConfigError("--jobs and --scheduler exclude each other (the cluster's workers set the parallelism)")
-        return run_dask(tasks, scheduler, show)
+        return run_dask(tasks, scheduler, show, on_result=on_result)
     if jobs == 1 or len(tasks) == 1:
-        return run_serial(tasks, show)
-    return run_pool(tasks, jobs, show)
+        return run_serial(tasks, show, on_result)
+    return run_pool(tasks, jobs, show, on_result)
 
 
 def totals(results: list[dict]) -> dict:
