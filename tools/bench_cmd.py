@@ -16,30 +16,50 @@ import argparse
 import json
 
 from htv_ctrl.errors import ConfigError
+from tools.options import count, number
+from tools.paths import Output, check_outputs
+
+#: the fastest plant integration rate ``bench sim`` runs [Hz] (50 times the default 400 Hz)
+PLANT_RATE_MAX_HZ = 20_000.0
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="bench", required=True)
-    sim = sub.add_parser("sim", help="simulator speed, as a multiple of real time")
-    sim.add_argument("--seconds", type=float, default=60.0, help="simulated seconds (default 60)")
-    sim.add_argument("--plant-rate", type=float, metavar="HZ", help="plant integration rate (default 400)")
-    sim.add_argument("--json", action="store_true")
-    loop = sub.add_parser("loop", help="real-time loop latency with recording on")
-    loop.add_argument("--rate", type=float, default=1000.0, help="loop rate in Hz (default 1000)")
-    loop.add_argument("--cycles", type=int, default=20000, help="cycles to run (default 20000)")
+    sub = p.add_subparsers(dest="bench", required=True, metavar="BENCHMARK")
+    sim = sub.add_parser("sim", help="simulator speed, as a multiple of real time",
+                         description="The simulated vehicle's speed: simulated seconds per wall second at its "
+                                     "plant rate, with no controller in the loop.")
+    sim.add_argument("--seconds", type=number(0.0, 3600.0, lo_exclusive=True, unit="s"), default=60.0,
+                     help="simulated seconds (default 60)")
+    sim.add_argument("--plant-rate", type=number(1.0, PLANT_RATE_MAX_HZ, unit="Hz"), metavar="HZ",
+                     help="plant integration rate, a whole multiple of the 200 Hz sample rate (default 400)")
+    sim.add_argument("--json", action="store_true", help="print one JSON object")
+    loop = sub.add_parser("loop", help="real-time loop latency with recording on",
+                          description="The real-time loop on the in-process simulated vehicle, paced to the wall "
+                                      "clock, with recording on: latency from sample arrival to PWM written, the "
+                                      "recorder's cost on the control thread, overruns and drops.")
+    loop.add_argument("--rate", type=number(0.0, 10_000.0, lo_exclusive=True, unit="Hz"), default=1000.0,
+                      help="loop rate in Hz (default 1000)")
+    loop.add_argument("--cycles", type=count(1, 10_000_000), default=20000, help="cycles to run (default 20000)")
     loop.add_argument("--out", metavar="RIDE.mcap", help="keep the log here (default: a temporary file)")
+    loop.add_argument("--force", action="store_true", help="overwrite an existing --out file")
     loop.add_argument("--wait", choices=("spin", "sleep"), default="spin",
                       help="how the loop waits for its next sample: spin (busy-wait, a core of its own; "
                            "default) or sleep")
-    loop.add_argument("--json", action="store_true")
-    rep = sub.add_parser("replay", help="htv replay --check speed, as a multiple of real time")
+    loop.add_argument("--json", action="store_true", help="print one JSON object")
+    rep = sub.add_parser("replay", help="htv replay --check speed, as a multiple of real time",
+                         description="htv replay --check of a 10-minute 200 Hz simulated log (made once and kept, "
+                                     "or --log), end to end and split into load, rerun and compare, as a multiple "
+                                     "of real time; and the vectorised candidates' throughput.")
     rep.add_argument("--log", metavar="RIDE.mcap", help="time this log (default: a simulated one, made once)")
     rep.add_argument("--out", metavar="RIDE.mcap",
                      help="make (or reuse) the simulated log here (default: in the temporary directory)")
-    rep.add_argument("--seconds", type=float, default=600.0, help="length of the simulated log (default 600)")
-    rep.add_argument("--candidates", type=int, metavar="N", help="candidates of the throughput measurement")
-    rep.add_argument("--candidate-steps", type=int, metavar="N", help="cycles of the throughput measurement")
-    rep.add_argument("--json", action="store_true")
+    rep.add_argument("--seconds", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), default=600.0,
+                     help="length of the simulated log (default 600)")
+    rep.add_argument("--candidates", type=count(1, 10_000_000), metavar="N",
+                     help="candidates of the throughput measurement")
+    rep.add_argument("--candidate-steps", type=count(2, 10_000_000), metavar="N",
+                     help="cycles of the throughput measurement")
+    rep.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,15 +97,14 @@ def run_loop(args: argparse.Namespace) -> int:
     from replay.recorder import Recorder
     from replay.ride import RideLoop
 
-    if not 1 <= args.cycles <= 10_000_000:
-        raise ConfigError(f"--cycles must be between 1 and 10000000, got {args.cycles}")
+    check_outputs([Output("--out", args.out)], [], args.force)
     config = ControllerConfig().with_settings([f"rate_hz={args.rate}"])
     pipeline = Pipeline(config)
     with tempfile.TemporaryDirectory() as tmp:
         path = args.out or os.path.join(tmp, "bench.mcap")
         with open_hal("sim:stand", rate_hz=config.rate_hz, paced=True, wait=args.wait) as hal:
             recorder = Recorder(path, {"config": config, "devices": pipeline.devices,
-                                       "scenario": {"backend": "sim", "bench": "loop"}}, force=bool(args.out))
+                                       "scenario": {"backend": "sim", "bench": "loop"}}, force=args.force)
             try:
                 summary = RideLoop(hal, pipeline, recorder).run(args.cycles / config.rate_hz)
             finally:
@@ -114,8 +133,6 @@ def run_loop(args: argparse.Namespace) -> int:
 def run_sim(args: argparse.Namespace) -> int:
     from htv_hw.sim.bench import bench_sim
 
-    if not 0.0 < args.seconds <= 3600.0:
-        raise ConfigError(f"--seconds must be between 0 and 3600, got {args.seconds}")
     result = bench_sim(args.seconds, plant_rate_hz=args.plant_rate)
     if args.json:
         print(json.dumps(result))

@@ -17,6 +17,9 @@ from __future__ import annotations
 import argparse
 import json
 
+from tools.options import number, seed
+from tools.paths import Output, check_outputs
+
 _UNITS = {"A43": "1/s^2", "B4": "rad/(s^2*N*m)", "A66": "1/s", "B6": "rad/(s^2*N*m)"}
 _BIAS = {"pitch": "constant term (lean, rolling resistance, gyro offset: not a physical constant)",
          "yaw": "constant term (Coulomb friction, asymmetry)"}
@@ -27,24 +30,27 @@ _METRICS = (("max_abs_pitch_deg", "max |pitch| [deg]"), ("pitch_iae", "pitch IAE
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="RIDE.mcap", help="the log of an identification ride (htv ride --excite)")
-    p.add_argument("--window", type=float, nargs=2, metavar=("T0", "T1"),
+    p.add_argument("--window", type=number(), nargs=2, metavar=("T0", "T1"),
                    help="identify over T0..T1 s of ride time (default: the excitation's window)")
     p.add_argument("--figure", metavar="FIT.png", help="write the fit-quality figure (PNG)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --figure file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--what-if", action="store_true",
                    help="ride the simulator closed loop on the identified plant, logged and changed configuration")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="--what-if: the configuration change (repeatable), e.g. pitch.omega_n=6")
     p.add_argument("--filter", choices=("lpf", "kalman"), help="--what-if: ride with this pitch estimator")
-    p.add_argument("--duration", type=float, default=30.0, metavar="S", help="--what-if: ride length (default 30 s)")
+    p.add_argument("--duration", type=number(0.0, 3600.0, lo_exclusive=True, unit="s"), default=30.0, metavar="S",
+                   help="--what-if: ride length (default 30 s)")
     p.add_argument("--scenario", default="lean-and-turn", metavar="NAME",
                    help="--what-if: the rider's inputs (default lean-and-turn)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="--what-if: sensor noise seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, metavar="N", help="--what-if: sensor noise seed (default 0)")
 
 
 def _print_identification(path: str, summary: dict) -> None:
-    t0, t1 = summary["window_s"]
-    print(f"{path}: identified over {t0:g}-{t1:g} s of ride time")
+    from replay.identify import seconds_span
+
+    print(f"{path}: identified over {seconds_span(*summary['window_s'])} of ride time")
     for channel in ("pitch", "yaw"):
         fit = summary[channel]
         print(f"{channel}: R^2 {fit['r2']:.3f} (physical terms {fit['r2_physical']:.3f}), residual rms "
@@ -78,6 +84,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.what_if and (args.settings or args.filter is not None):
         raise ConfigError("--set and --filter need --what-if")
+    check_outputs([Output("--figure", args.figure)], [("the ride log", args.log)], args.force)
+    if args.what_if:
+        from htv_hw.sim.scenario import scenario_preset
+
+        scenario_preset(args.scenario)  # an unknown name before minutes of work
     ride = engine.load_ride(RideLog.open(args.log))
     changed = None
     if args.what_if:

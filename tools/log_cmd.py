@@ -8,6 +8,10 @@ how many it saved and where the broken file stopped.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+
+from tools.paths import Output, check_outputs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -18,13 +22,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("broken", metavar="BROKEN.mcap", help="the crashed ride log")
     r.add_argument("fixed", metavar="FIXED.mcap", help="the file to write")
     r.add_argument("--force", action="store_true", help="overwrite FIXED if it exists")
+    r.add_argument("--json", action="store_true", help="print the recovery report as one JSON object")
     r.set_defaults(_log_run=_recover)
 
 
 def _recover(args: argparse.Namespace) -> int:
     from replay.recover import recover
 
+    check_outputs([Output("FIXED", args.fixed)], [("the broken log", args.broken)], args.force)
     report = recover(args.broken, args.fixed, force=args.force)
+    if args.json:
+        print(json.dumps(dataclasses.asdict(report), default=str))
+        return 0
     per_topic = ", ".join(f"{topic} {n}" for topic, n in report.counts.items() if n)
     print(f"saved {report.messages} messages into {report.target}" + (f" ({per_topic})" if per_topic else ""))
     stop = report.stopped_at

@@ -8,22 +8,28 @@ control effort of pitch and yaw, and the paper's claims checked against them.
 from __future__ import annotations
 
 import argparse
+import json
 
-from htv_ctrl.errors import ConfigError
+from tools.options import number
+from tools.paths import Output, check_outputs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="paper-out", metavar="DIR", help="output folder (default: paper-out)")
-    p.add_argument("--duration", type=float, default=20.0, metavar="S",
+    p.add_argument("--force", action="store_true", help="write into an existing --out folder")
+    p.add_argument("--duration", type=number(2.0, 600.0, unit="s"), default=20.0, metavar="S",
                    help="length of each command profile in seconds (default 20)")
+    p.add_argument("--json", action="store_true", help="print summary.json's object (and out) instead of the table")
 
 
 def run(args: argparse.Namespace) -> int:
     from replay.paper import run_paper
 
-    if not 2.0 <= args.duration <= 600.0:
-        raise ConfigError(f"--duration must be between 2 and 600 s, got {args.duration}")
+    check_outputs([Output("--out", args.out, directory=True)], [], args.force)
     summary = run_paper(args.out, args.duration)
+    if args.json:
+        print(json.dumps({**summary, "out": args.out}))
+        return 0
     for claim in summary["claims"]:
         print(f"[{'reproduces' if claim['reproduces'] else 'does not reproduce'}] {claim['claim']}")
     rows = [r for r in summary["results"]]

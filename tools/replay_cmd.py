@@ -35,6 +35,9 @@ import json
 import sys
 import time
 
+from tools.options import count
+from tools.paths import Output, check_outputs
+
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("logs", nargs="+", metavar="RIDE.mcap",
@@ -47,12 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="FILE.mcap",
                    help="what-if: write the original and the replayed channels side by side to this MCAP file "
                         "(several logs: into this directory, as NAME.whatif.mcap)")
-    p.add_argument("--force", action="store_true", help="overwrite the --out file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file and --report folder")
     p.add_argument("--report", metavar="DIR",
                    help="write PNG plots and a metrics table (Markdown, JSON) of the original, what-if, "
                         "first-order-filter and Kalman-filter runs into this directory (several logs: into "
                         "DIR/NAME/)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="replay several logs in N processes")
+    p.add_argument("--jobs", type=count(1, 1024), default=1, metavar="N", help="replay several logs in N processes")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="replay the logs on this Dask distributed scheduler's workers (pip install 'htv[cluster]')")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -156,16 +159,30 @@ def _summary_line(r: dict) -> str:
     return f"{r['path']}: " + "; ".join(parts)
 
 
+class _LinesInOrder:
+    """A batch's line per log, each printed as soon as it and every log before it are
+    done (the lines keep the order of the logs given, whatever order they finish in)."""
+
+    def __init__(self) -> None:
+        self.waiting: dict[int, dict] = {}
+        self.next = 0
+
+    def __call__(self, index: int, result: dict) -> None:
+        self.waiting[index] = result
+        while self.next in self.waiting:
+            print(_summary_line(self.waiting.pop(self.next)), flush=True)
+            self.next += 1
+
+
 def _print_batch(results: list[dict], wall_s: float, as_json: bool) -> int:
-    """Several logs' output: a line each and the total, or one JSON object."""
+    """Several logs' output after their lines (_LinesInOrder): the total, or one JSON
+    object."""
     from replay.batch import totals
 
     total = {**totals(results), "wall_s": wall_s}
     if as_json:
         print(json.dumps({"logs": results, "totals": total}, indent=2, ensure_ascii=False))
     else:
-        for r in results:
-            print(_summary_line(r))
         checked = f"{total['logs'] - total['failed'] - total['mismatched']} ok, {total['mismatched']} mismatched, "
         print(f"total: {total['logs']} logs, {total['cycles']} cycles, {total['mismatches']} mismatches; "
               f"{checked}{total['failed']} failed ({wall_s:.2f} s)")
@@ -180,8 +197,11 @@ def run(args: argparse.Namespace) -> int:
     from replay import batch
 
     tasks = batch.plan(args.logs, args.check, args.settings, args.filter, args.out, args.report, args.force)
+    check_outputs([out for t in tasks for out in (Output("--out", t.out), Output("--report", t.report, directory=True))],
+                  [("the ride log", log) for log in args.logs], args.force)
     started = time.perf_counter()
-    results = batch.run_batch(tasks, args.jobs, args.scheduler)
+    on_result = _LinesInOrder() if len(tasks) > 1 and not args.json else batch.ignore
+    results = batch.run_batch(tasks, args.jobs, args.scheduler, on_result=on_result)
     if len(results) == 1:
         return _print_one(results[0], args.json)
     return _print_batch(results, time.perf_counter() - started, args.json)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import sys
 
@@ -23,14 +24,19 @@ from htv_hw.hal import open_hal
 from replay.pipeline import ride_pipeline
 from replay.recorder import Recorder
 from replay.ride import RideLoop
-from tools.options import (add_controller_options, add_vehicle_options, controller_config,
-                           refuse_vehicle_options, vehicle_options)
+from tools.options import (add_controller_options, add_vehicle_options, controller_config, number,
+                           refuse_vehicle_options, seed, vehicle_options)
+from tools.paths import Output, check_outputs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", default="sim", metavar="SPEC",
                    help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="ride length in seconds (default 60)")
+    p.add_argument("--duration", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), default=60.0, metavar="S",
+                   help="ride length in seconds (default 60)")
+    p.add_argument("--first-sample-timeout", type=number(0.0, 3600.0, lo_exclusive=True, unit="s"), default=5.0,
+                   metavar="S", help="how long to wait for the backend's first sample, so the host may start "
+                                     "before the device (default 5 s)")
     p.add_argument("--fast", action="store_true",
                    help="sim: simulated time as fast as possible (default: real time)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -42,19 +48,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="show a status line on stderr while riding (default: when stderr is a terminal)")
     p.add_argument("--excite", action="store_true",
                    help="identification ride: add a known band-limited torque to the commands (see htv identify)")
-    p.add_argument("--excite-torque", type=float, nargs=2, metavar=("PITCH", "YAW"),
+    p.add_argument("--excite-torque", type=number(0.0, 1000.0, unit="N*m"), nargs=2, metavar=("PITCH", "YAW"),
                    help="--excite: rms torques on C_theta and C_delta in N*m (default 6 3)")
-    p.add_argument("--excite-band", type=float, nargs=2, metavar=("LOW", "HIGH"),
+    p.add_argument("--excite-band", type=number(0.0, 1000.0, lo_exclusive=True, unit="Hz"), nargs=2, metavar=("LOW", "HIGH"),
                    help="--excite: frequency band in Hz (default 0.3 4)")
-    p.add_argument("--excite-window", type=float, nargs=2, metavar=("T0", "T1"),
+    p.add_argument("--excite-window", type=number(0.0, 86400.0, unit="s"), nargs=2, metavar=("T0", "T1"),
                    help="--excite: on from T0 to T1 s of ride time (default 8 to min(39.5, duration))")
-    p.add_argument("--excite-seed", type=int, metavar="N", help="--excite: seed of the excitation noise (default 0)")
+    p.add_argument("--excite-seed", type=seed, metavar="N", help="--excite: seed of the excitation noise (default 0)")
     add_controller_options(p)
     add_vehicle_options(p)
 
 
 def excitation(args: argparse.Namespace):
-    """The --excite options' :class:`~replay.identify.Excitation` (validated), or None."""
+    """The --excite options' Excitation (replay.identify, validated), or None."""
     given = [flag for flag in ("excite_torque", "excite_band", "excite_window", "excite_seed")
              if getattr(args, flag) is not None]
     if not args.excite:
@@ -69,6 +75,8 @@ def excitation(args: argparse.Namespace):
         raise ConfigError(f"--excite-window must satisfy 0 <= T0 < T1 <= --duration ({args.duration:g} s), "
                           f"got {start:g} {stop:g}")
     pitch, yaw = args.excite_torque or (default.pitch_torque_rms, default.yaw_torque_rms)
+    if args.excite_band is not None and not args.excite_band[0] < args.excite_band[1]:
+        raise ConfigError(f"--excite-band must satisfy LOW < HIGH, got {args.excite_band[0]:g} {args.excite_band[1]:g}")
     return Excitation(pitch_torque_rms=pitch, yaw_torque_rms=yaw, band_hz=tuple(args.excite_band or default.band_hz),
                       start_s=start, stop_s=stop, seed=args.excite_seed or 0)
 
@@ -120,8 +128,9 @@ def _status_writer(text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0.0 < args.duration <= 86400.0:
-        raise ConfigError(f"--duration must be between 0 and 86400 s, got {args.duration}")
+    rider_file = args.rider if args.rider is not None and os.path.isfile(args.rider) else None
+    check_outputs([Output("--out", args.out)], [("the --config file", args.config), ("the --rider file", rider_file)],
+                  args.force)
     config = controller_config(args)
     excite = excitation(args)
     pipeline = ride_pipeline(config, excite)
@@ -136,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
                                            **({"excitation": excite} if excite else {})}, force=args.force,
                                 lossless=args.fast)  # simulated time may wait for the disk; a vehicle never
         loop = RideLoop(hal, pipeline, recorder, _status_writer if show_status else None,
-                        disarm_on_log_error=args.on_log_error == "disarm")
+                        disarm_on_log_error=args.on_log_error == "disarm",
+                        first_read_timeout_s=args.first_sample_timeout)
         previous = {sig: signal.signal(sig, lambda *_: loop.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             summary = loop.run(args.duration)   # stops the motors before it returns

@@ -15,26 +15,35 @@ import sys
 from htv_ctrl.errors import ConfigError
 from htv_hw.emulator import McuEmulator
 from htv_hw.sim.vehicle import SimVehicle
-from tools.options import add_vehicle_options, vehicle_options
+from tools.options import add_vehicle_options, count, number, vehicle_options
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--serial", choices=("pty",), help="serve the serial protocol on a new pty")
     where.add_argument("--can", choices=("slcan",), help="emulate an slcan CAN adapter on a new pty")
-    p.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="sample rate (default 200)")
-    p.add_argument("--watchdog-ms", type=float, default=50.0, metavar="MS",
+    p.add_argument("--rate", type=number(0.0, 10_000.0, lo_exclusive=True, unit="Hz"), default=200.0, metavar="HZ",
+                   help="sample rate (default 200)")
+    p.add_argument("--watchdog-ms", type=number(1.0, 10_000.0, unit="ms"), default=50.0, metavar="MS",
                    help="command watchdog: PWM off after this long without a command (default 50)")
-    p.add_argument("--bitrate", type=int, default=500_000, help="CAN bit rate (default 500000)")
+    p.add_argument("--bitrate", type=int, metavar="BIT/S",
+                   help="--can: the bus bit rate, one of the slcan rates (default 500000)")
     p.add_argument("--lockstep", action="store_true",
                    help="send the next sample as soon as a command answers the last (tests), not in real time")
-    p.add_argument("--samples", type=int, metavar="N", help="stop after N samples (default: serve until killed)")
+    p.add_argument("--samples", type=count(1, 10**12), metavar="N",
+                   help="stop after N samples (default: serve until killed)")
     add_vehicle_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 1.0 <= args.watchdog_ms <= 10_000.0:
-        raise ConfigError(f"--watchdog-ms must be between 1 and 10000, got {args.watchdog_ms}")
+    if args.serial and args.bitrate is not None:
+        raise ConfigError("--bitrate applies to --can only: a serial link has no bus bit rate")
+    if args.can:
+        from htv_hw.transport.slcan_emulator import BITRATE_CODES
+
+        if args.bitrate is not None and args.bitrate not in BITRATE_CODES.values():
+            raise ConfigError(f"--bitrate {args.bitrate} is not an slcan bit rate (one of "
+                              f"{', '.join(map(str, sorted(BITRATE_CODES.values())))})")
     vehicle = SimVehicle(rate_hz=args.rate, stand_until_armed=True, **vehicle_options(args))
     if args.serial:
         from htv_hw.transport.pty import PtyDeviceLink, open_pty
@@ -44,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         from htv_hw.transport.slcan_emulator import SlcanAdapter
 
-        adapter = SlcanAdapter(bus_bitrate=args.bitrate)
+        adapter = SlcanAdapter(**({} if args.bitrate is None else {"bus_bitrate": args.bitrate}))
         path, link = adapter.port_name, adapter.device_link()
     print(path, flush=True)
     emulator = McuEmulator(vehicle, link, watchdog_s=args.watchdog_ms / 1000.0, lockstep=args.lockstep)

@@ -17,9 +17,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
 
 from htv_ctrl.errors import ConfigError
+from tools.options import count, number, seed
+from tools.paths import Output, check_outputs
 
 _ROWS = (("objective", "objective"), ("pitch.iae", "pitch IAE [rad*s]"), ("yaw.iae", "yaw IAE [rad*s]"),
          ("pitch.effort", "pitch effort [N^2*m^2*s]"), ("yaw.effort", "yaw effort [N^2*m^2*s]"),
@@ -33,14 +34,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("log", metavar="RIDE.mcap", help="the log of an identification ride (htv ride --excite)")
     p.add_argument("--objective", default="iae", help="iae, effort or mixed (default iae)")
     p.add_argument("--out", required=True, metavar="TUNED.toml", help="write the tuned configuration here")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out file and --report folder")
     p.add_argument("--report", metavar="DIR", help="write tune.md, tune.json and tune.png into DIR")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the search (default 0)")
-    p.add_argument("--maxiter", type=int, default=30, metavar="N", help="generations of the search (default 30)")
-    p.add_argument("--popsize", type=int, default=16, metavar="N",
+    p.add_argument("--seed", type=seed, default=0, metavar="N", help="seed of the search (default 0)")
+    p.add_argument("--maxiter", type=count(1, 10_000), default=30, metavar="N",
+                   help="generations of the search (default 30)")
+    p.add_argument("--popsize", type=count(2, 1000), default=16, metavar="N",
                    help="candidates per generation per searched parameter (default 16)")
-    p.add_argument("--max-tilt", type=float, metavar="DEG",
+    p.add_argument("--max-tilt", type=number(0.0, 90.0, lo_exclusive=True, unit="deg"), metavar="DEG",
                    help="peak |pitch| a candidate may reach (default: half the supervisor's fall cut-off)")
 
 
@@ -51,13 +53,13 @@ def _value(summary: dict, key: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.tune import OBJECTIVES, NoSafeCandidate, tune_log, write_report
+    from replay.tune import OBJECTIVES, NoSafeCandidate, bounds_sentence, tune_log, write_report
 
     if args.objective not in OBJECTIVES:
         raise ConfigError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {args.objective!r}")
-    out = Path(args.out)
-    if out.exists() and not args.force:
-        raise ConfigError(f"{out} exists (use --force to overwrite)")
+    check_outputs([Output("--out", args.out), Output("--report", args.report, directory=True)],
+                  [("the ride log", args.log)], args.force)
+    out = args.out
     max_tilt = None if args.max_tilt is None else math.radians(args.max_tilt)
     try:
         result = tune_log(args.log, args.objective, args.seed, args.maxiter, args.popsize, max_tilt)
@@ -65,11 +67,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"htv tune: {err}")
         return 1
     try:
-        out.write_text(result.tuned.to_toml())
+        with open(out, "w", encoding="utf-8") as f:
+            f.write(result.tuned.to_toml())
     except OSError as err:
         raise ConfigError(f"cannot write {out}: {err.strerror}") from None
     doc = result.document()
-    doc["out"] = str(out)
+    doc["out"] = out
     if args.report:
         doc["report"] = write_report(result, args.report)
     if args.json:
@@ -83,5 +86,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {label:<28} {'-' if before is None else f'{before:.5g}':>12} {after:>12.5g}")
     if not doc["before"]["feasible"]:
         print("  the original configuration exceeds the limits on this ride")
+    on_bounds = bounds_sentence(doc["on_bounds"])
+    if on_bounds is not None:
+        print(f"  {on_bounds}")
     print(f"wrote {out}" + (f" and the report in {args.report}" if args.report else ""))
     return 0

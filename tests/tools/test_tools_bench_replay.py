@@ -57,7 +57,7 @@ def test_bench_replay_prints_its_numbers_in_words(sim_ride_log):
 
 @pytest.mark.parametrize("args,words", [
     (("--log", "absent.mcap"), "cannot open"),
-    (("--seconds", "0"), "between 0 and 86400"),
+    (("--seconds", "0"), "--seconds: must be greater than 0 s (exclusive)"),
     (("--log", "a.mcap", "--out", "b.mcap"), "not both"),
 ])
 def test_bench_replay_refuses_bad_input_in_one_line(args, words):

@@ -37,7 +37,7 @@ def test_identify_prints_the_coefficients_and_writes_the_figure(excited_ride_log
     figure = tmp_path / "fit.png"
     proc = htv("identify", str(excited_ride_log), "--window", "10", "30", "--figure", str(figure))
     assert proc.returncode == 0, proc.stderr
-    assert "identified over 10-30 s" in proc.stdout
+    assert "identified over 10 to 30 s" in proc.stdout
     for line in ("A43", "B4", "B6"):
         assert any(row.split()[0] == line and row.rstrip().endswith(" identified") for row in proc.stdout.splitlines())
     assert any(row.split()[0] == "A66" and row.endswith("NOT identified") for row in proc.stdout.splitlines())
@@ -77,7 +77,8 @@ def test_a_log_without_excitation_is_one_line_and_status_2(sim_ride_log):
     (["--what-if", "--set", "pitch.omega_n=-1"], "pitch.omega_n"),
     (["--set", "pitch.omega_n=6"], "--set and --filter need --what-if"),
     (["--what-if"], "--what-if needs a change"),
-    (["--window", "40", "50"], "pitch: only 0 usable windows in 40-50 s"),
+    (["--window", "40", "50"], "identification window 40 to 50 s is not within the ride's data, 0 to 30.5 s"),
+    (["--window", "-5", "3"], "identification window \u22125 to 3 s is not within the ride's data"),
 ])
 def test_bad_identify_options_are_one_line_and_status_2(excited_ride_log, args, message):
     _one_line_error(htv("identify", str(excited_ride_log), *args), message)
@@ -86,8 +87,8 @@ def test_bad_identify_options_are_one_line_and_status_2(excited_ride_log, args, 
 @pytest.mark.parametrize("args,message", [
     (["--excite-torque", "6", "3"], "--excite-torque needs --excite"),
     (["--excite", "--excite-window", "8", "20"], "--excite-window must satisfy 0 <= T0 < T1 <= --duration"),
-    (["--excite", "--excite-band", "4", "1"], "band_hz must satisfy 0 < low < high"),
-    (["--excite", "--excite-torque", "-1", "3"], "pitch_torque_rms must be >= 0"),
+    (["--excite", "--excite-band", "4", "1"], "--excite-band must satisfy LOW < HIGH, got 4 1"),
+    (["--excite", "--excite-torque", "-1", "3"], "argument --excite-torque: must be at least 0 N*m"),
 ])
 def test_bad_excite_options_are_one_line_and_status_2(args, message):
     _one_line_error(htv("ride", "--duration", "10", "--fast", *args), message)

@@ -13,7 +13,7 @@ METRICS = {"iae", "peak_abs_error", "settling_time_s", "steady_state_error", "co
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper")
+    out = tmp_path_factory.mktemp("paper") / "out"
     assert main(["paper", "--out", str(out), "--duration", "4"]) == 0
     return out, json.loads((out / "summary.json").read_text())
 

@@ -76,7 +76,7 @@ def test_whatif_outputs_of_several_logs_go_into_directories(fleet, tmp_path):
 
 @pytest.mark.parametrize("flags, words", [
     (("--check", "--scheduler", "localhost"), ("not tcp://HOST:PORT",)),
-    (("--check", "--jobs", "0"), ("--jobs 0",)),
+    (("--check", "--jobs", "0"), ("argument --jobs: must be from 1", "got '0'")),
     (("--filter", "lpf", "--out", "{taken}"), ("is a file", "directory"))])
 def test_bad_scheduler_jobs_and_output_flags_are_one_line_and_exit_2(fleet, tmp_path, flags, words):
     (tmp_path / "taken").write_text("")

@@ -34,10 +34,10 @@ def test_ride_with_a_rider_file_and_settings(tmp_path):
     (("--backend", "serial:/dev/ttyUSB9", "--rider", "60"), "--rider applies to the sim backend only"),
     (("--set", "pitch.gamma=3"), "pitch.gamma (γ1) must be <= 0"),
     (("--set", "pitch.bogus=3"), "unknown config key pitch.bogus"),
-    (("--rider", "70"), "rider file 70: cannot read config"),
+    (("--rider", "70"), "--rider '70' is neither a preset (60, 85, 87 kg) nor a rider file"),
     (("--fault", "tilt:explode@3"), "fault"),
     (("--config", "/nonexistent.toml"), "cannot read config /nonexistent.toml"),
-    (("--duration", "-1"), "--duration must be between"),
+    (("--duration", "-1"), "argument --duration: must be greater than 0 s (exclusive) and at most 86400 s"),
     (("--rate", "5000"), "rate_hz must be <= 1000"),
 ])
 def test_bad_input_is_one_line_with_status_2(args, message):

@@ -61,7 +61,7 @@ def test_sigint_stops_the_motors_then_closes_the_log(tmp_path):
 
 
 @pytest.mark.parametrize("out,extra,message", [
-    ("/nonexistent-dir/ride.mcap", (), "cannot create ride log /nonexistent-dir/ride.mcap"),
+    ("/nonexistent-dir/ride.mcap", (), "--out /nonexistent-dir/ride.mcap: no directory /nonexistent-dir"),
     ("/dev/full", ("--force",), "/dev/full"),
     ("EXISTING", (), "already exists (use --force to overwrite it)"),
 ])
