@@ -139,3 +139,21 @@ def test_the_report_has_markdown_json_and_png(tuned, tmp_path):
     doc = json.loads((tmp_path / "report" / "tune.json").read_text())
     assert doc["objective"] == "mixed" and doc["after"]["objective"] == tuned.after["objective"]
     assert open(paths["figure"], "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_parameters_on_a_bound_of_the_search_box_are_named(tuned):
+    """The real tune result with two of its parameters moved to the edge of the box:
+    within 1 % of a bound counts (relative to the bound, or to the width at a zero bound)."""
+    import dataclasses
+
+    from replay.tune import bounds_sentence
+
+    bounds = tuned.problem.space.bounds
+    high_w, (low_g, high_g) = bounds["pitch", "omega_n"][1], bounds["yaw", "gamma"]
+    edged = tuned.tuned.with_settings([f"pitch.omega_n={high_w * 0.995!r}", f"yaw.gamma={low_g + 0.005 * high_g!r}",
+                                       f"pitch.xi={(bounds['pitch', 'xi'][1]) * 0.98!r}"])
+    found = dataclasses.replace(tuned, tuned=edged).on_bounds()
+    named = {(e["parameter"], e["side"]) for e in found}
+    assert ("pitch.omega_n", "upper") in named and ("yaw.gamma", "lower") in named
+    assert all(e["parameter"] != "pitch.xi" for e in found)   # 2 % below its bound: not on it
+    assert f"pitch.omega_n {high_w * 0.995:.4g} (upper bound {high_w:.4g})" in bounds_sentence(found)

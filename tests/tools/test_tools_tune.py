@@ -48,6 +48,23 @@ def test_tune_prints_the_before_after_table(tuned):
     assert float(row[-1]) == pytest.approx(doc["after"]["pitch"]["omega_n"], rel=1e-4)
 
 
+def test_tune_names_every_parameter_on_a_bound_of_the_search_box(tuned):
+    doc, _, report, stdout = tuned
+    after = doc["after"]
+    expected = []
+    for name, (low, high) in doc["search"].items():
+        channel, key = name.split(".")
+        value = after[channel][key]
+        for side, bound in (("lower", low), ("upper", high)):
+            if abs(value - bound) <= 0.01 * max(abs(bound), high - low):
+                expected.append({"parameter": name, "value": value, "bound": bound, "side": side})
+    assert doc["on_bounds"] == expected
+    for entry in expected:
+        assert f"{entry['parameter']} {entry['value']:.4g} ({entry['side']} bound" in stdout
+        assert entry["parameter"] in (report / "tune.md").read_text()
+    assert ("On a bound of the search box" in stdout) == bool(expected)
+
+
 def _one_line_error(proc, text):
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and text in proc.stderr and "Traceback" not in proc.stderr
