@@ -83,7 +83,11 @@ def _open_file(path: Path):
         f = open(path, "rb")
     except OSError as err:
         raise LogFormatError(f"cannot open ride log {path}: {err.strerror or err}") from None
-    magic = f.read(len(_MAGIC))
+    try:
+        magic = f.read(len(_MAGIC))
+    except OSError as err:  # a file that opens but cannot be read (/proc/self/mem, a failing disk)
+        f.close()
+        raise LogFormatError(f"cannot read ride log {path}: {err.strerror or err}") from None
     if magic != _MAGIC:
         f.close()
         what = "empty" if not magic else "not an MCAP file (bad magic bytes)"
