@@ -119,9 +119,12 @@ def main(argv: list[str] | None = None) -> int:
     # a known subcommand first: build its parser alone; anything else (--help, a typo)
     # gets the whole parser, which lists them all
     try:
-        args = build_parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_args(argv)
+        args, unknown = build_parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_known_args(argv)
     except BrokenPipeError:  # --help into a closed pipe
         return _quiet_broken_pipe()
+    if unknown:  # reported by the subcommand, not by the top-level parser
+        print(f"{command_name(args)}: error: unrecognized arguments: {' '.join(unknown)}", file=sys.stderr)
+        return 2
     try:
         status = int(args._run(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
