@@ -54,7 +54,7 @@ def _probe_file(out: Output) -> None:
         raise ConfigError(f"{out.flag} {path}: no directory {parent}")
     try:
         if os.path.exists(path):
-            os.close(os.open(path, os.O_WRONLY))
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))  # a FIFO must not block here
         else:
             os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
             os.unlink(path)

@@ -38,12 +38,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.serial and args.bitrate is not None:
         raise ConfigError("--bitrate applies to --can only: a serial link has no bus bit rate")
-    if args.can:
-        from htv_hw.transport.slcan_emulator import BITRATE_CODES
-
-        if args.bitrate is not None and args.bitrate not in BITRATE_CODES.values():
-            raise ConfigError(f"--bitrate {args.bitrate} is not an slcan bit rate (one of "
-                              f"{', '.join(map(str, sorted(BITRATE_CODES.values())))})")
     vehicle = SimVehicle(rate_hz=args.rate, stand_until_armed=True, **vehicle_options(args))
     if args.serial:
         from htv_hw.transport.pty import PtyDeviceLink, open_pty
@@ -53,7 +47,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         from htv_hw.transport.slcan_emulator import SlcanAdapter
 
-        adapter = SlcanAdapter(**({} if args.bitrate is None else {"bus_bitrate": args.bitrate}))
+        try:
+            adapter = SlcanAdapter(**({} if args.bitrate is None else {"bus_bitrate": args.bitrate}))
+        except ConfigError as err:
+            raise ConfigError(f"--bitrate: {err}") from None
         path, link = adapter.port_name, adapter.device_link()
     print(path, flush=True)
     emulator = McuEmulator(vehicle, link, watchdog_s=args.watchdog_ms / 1000.0, lockstep=args.lockstep)

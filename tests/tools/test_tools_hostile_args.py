@@ -10,17 +10,15 @@ Placeholders: ``{tmp}`` the temporary directory, ``{log}`` a plain kept log,
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
+from cli_runner import htv_all
+
 DATA = Path(__file__).resolve().parents[1] / "data"
-ROOT = Path(__file__).resolve().parents[2]
 
 #: (case id, argv after ``htv``, a substring the one line must hold)
 CASES: list[tuple[str, tuple[str, ...], str]] = [
@@ -205,17 +203,8 @@ def outcomes(tmp_path_factory) -> dict[str, subprocess.CompletedProcess]:
               "exc": str(tmp / "excited.mcap"), "bad_utf8": str(tmp / "bad.toml"),
               "file": str(tmp / "existing.txt"), "dir": str(tmp / "a_dir")}
 
-    def run(case):
-        name, args, _ = case
-        try:
-            return name, subprocess.run([sys.executable, "-m", "tools.cli", *_argv(args, places)], cwd=ROOT,
-                                        capture_output=True, text=True, errors="replace", timeout=60,
-                                        stdin=subprocess.DEVNULL)
-        except subprocess.TimeoutExpired as err:
-            return name, subprocess.CompletedProcess(err.cmd, -1, "", f"HUNG for {err.timeout} s")
-
-    with ThreadPoolExecutor(4) as pool:
-        done = dict(pool.map(run, CASES))
+    runs = htv_all([_argv(args, places) for _, args, _ in CASES], timeout=60)
+    done = {name: proc for (name, _, _), proc in zip(CASES, runs)}
     done["_files"] = {name: (tmp / name).read_bytes() for name in ("existing.txt", "excited.mcap")}
     return done
 

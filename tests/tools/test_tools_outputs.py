@@ -10,15 +10,13 @@ from __future__ import annotations
 
 import os
 import shutil
-import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
+from cli_runner import htv, htv_all
+
 DATA = Path(__file__).resolve().parents[1] / "data"
-ROOT = Path(__file__).resolve().parents[2]
 
 #: (case id, argv with {log} {log2} {cfg} {dir} {tmp} placeholders, the input file that must stay unchanged)
 CASES = [
@@ -55,13 +53,8 @@ def runs(tmp_path_factory):
     files = {"log": tmp / "ride.mcap", "cfg": tmp / "config.toml", "whatif_log": tmp / "out" / "ride.whatif.mcap"}
     before = {name: path.read_bytes() for name, path in files.items()}
 
-    def run(case):
-        name, args, _ = case
-        return name, subprocess.run([sys.executable, "-m", "tools.cli", *(a.format(**places) for a in args)],
-                                    cwd=ROOT, capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
-
-    with ThreadPoolExecutor(4) as pool:
-        done = dict(pool.map(run, CASES))
+    runs = htv_all([[a.format(**places) for a in args] for _, args, _ in CASES])
+    done = {name: proc for (name, _, _), proc in zip(CASES, runs)}
     return done, before, {name: path.read_bytes() for name, path in files.items()}, tmp
 
 
@@ -78,9 +71,7 @@ def test_an_output_onto_an_input_is_refused_and_the_input_kept(runs, name, args,
 
 def test_tune_with_an_unwritable_report_writes_no_out_file(tmp_path):
     shutil.copy(DATA / "fmt2-excited.mcap", tmp_path / "ride.mcap")
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", "tune", str(tmp_path / "ride.mcap"), "--out",
-                           str(tmp_path / "t.toml"), "--report", "/proc/r"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=120)
+    proc = htv("tune", str(tmp_path / "ride.mcap"), "--out", str(tmp_path / "t.toml"), "--report", "/proc/r")
     assert proc.returncode == 2 and "/proc/r" in proc.stderr and len(proc.stderr.splitlines()) == 1
     assert not (tmp_path / "t.toml").exists()
 
@@ -93,7 +84,6 @@ def test_an_existing_out_needs_force(tmp_path, command):
         (target / "summary.json").write_text("{}")
     else:
         target.write_bytes(b"mine")
-    proc = subprocess.run([sys.executable, "-m", "tools.cli", *command, "--out", str(target)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=120)
+    proc = htv(*command, "--out", str(target))
     assert proc.returncode == 2 and "use --force" in proc.stderr and len(proc.stderr.splitlines()) == 1
     assert (target / "summary.json").read_text() == "{}" if command[0] == "paper" else target.read_bytes() == b"mine"
