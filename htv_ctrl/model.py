@@ -349,10 +349,27 @@ def wheel_drive_inertia(model: LinearModel, wheel_radius: float) -> float:
     return float(1.0 / (2.0 * (model.B[1, 0] / wheel_radius - model.B[3, 0])))
 
 
+def check_rider(rider: Rider, where: str = "rider") -> Rider:
+    """``rider`` if every field is within its bounds (mass 20–200 kg, height 1.0–2.3 m,
+    the radii of gyration: :class:`Rider`'s field metadata); else ConfigError naming
+    ``where``."""
+    try:
+        configio.validate(rider)
+    except ConfigError as err:
+        raise ConfigError(f"{where}: {err}") from None
+    return rider
+
+
+def rider_of(mass: float, height: float) -> Rider:
+    """The rider of ``mass`` [kg] and ``height`` [m] with the anthropometric shape of
+    :class:`Rider` (checked by :func:`check_rider`), named like "85 kg, 1.75 m"."""
+    return check_rider(Rider(float(mass), float(height), f"{mass:g} kg, {height:g} m"))
+
+
 def load_rider(path: str) -> Rider:
     """A rider from a TOML file with ``mass`` [kg] and ``height`` [m] (and optionally
     ``name``, ``pitch_gyration``, ``yaw_gyration``)."""
     try:
-        return configio.load_toml(Rider, path)
+        return configio.load_toml(Rider, path)   # the field bounds are checked as it is read
     except ConfigError as err:
         raise ConfigError(f"rider file {path}: {err}") from None

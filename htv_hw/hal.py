@@ -12,23 +12,19 @@ magnitude = PWM duty, 1.0 = 100 %).
 
 from __future__ import annotations
 
-import enum
 import importlib
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from htv_ctrl.device_status import Status  # (re-exported: the HAL's status bits)
 from htv_ctrl.errors import ConfigError
 
 
-class Status(enum.IntFlag):
-    """Status bits the microcontroller sends with every sample."""
-
-    ARMED = 0x01            # the H-bridges are enabled
-    WATCHDOG_TRIPPED = 0x02  # no command for the watchdog time: PWM forced off
-    ADC_OVERRUN = 0x04       # a conversion was missed; counts are the previous ones
-    BROWNOUT = 0x08          # supply dipped below the microcontroller's threshold
-    BRAKE = 0x10             # the H-bridges are in brake (both low sides on)
+#: every defined status bit (docs/protocol.md says what the host does with each); the
+#: others are reserved and must be 0
+STATUS_MASK = int(Status.ARMED | Status.WATCHDOG_TRIPPED | Status.ADC_OVERRUN | Status.BROWNOUT
+                  | Status.BRAKE | Status.FALLBACK | Status.FALLBACK_DONE)
 
 
 class Sample(NamedTuple):
@@ -67,7 +63,10 @@ class LinkStats:
 
     frames_ok: int = 0
     frames_bad: int = 0      # CRC or length failures
-    frames_lost: int = 0     # sequence numbers skipped
+    frames_lost: int = 0     # sequence numbers skipped (GAP steps of htv_hw.sequence)
+    duplicates: int = 0      # messages repeating the last accepted sequence number (dropped)
+    late: int = 0            # messages just behind the last accepted one: reordered (dropped)
+    restarts: int = 0        # the sender's counter restarted (htv_hw.sequence.RESTART_THRESHOLD)
     resyncs: int = 0         # times the decoder hunted for the sync bytes again
     bytes_discarded: int = 0
 

@@ -24,7 +24,9 @@ from __future__ import annotations
 import enum
 import json
 import math
+import struct
 import subprocess
+import zlib
 from dataclasses import dataclass
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -55,6 +57,7 @@ TOPIC_COMMAND = "/htv/command"
 TOPIC_TIMING = "/htv/timing"
 TOPIC_SUPERVISOR = "/htv/supervisor"
 TOPIC_EVENTS = "/htv/events"
+TOPIC_TRUTH = "/htv/truth"
 
 #: MCAP metadata record names
 META_FORMAT = "htv.format"        # format_version, htv (package version), git (describe)
@@ -120,11 +123,13 @@ _NONFINITE = {
 }
 
 
-def _message_schema(title: str, description: str, properties: dict) -> dict:
-    """A top-level channel schema (its ``title`` is the MCAP schema name)."""
+def _message_schema(title: str, description: str, properties: dict, optional: tuple[str, ...] = ()) -> dict:
+    """A top-level channel schema (its ``title`` is the MCAP schema name); the fields
+    named ``optional`` were added after format 2 and are not required."""
     return {"$schema": _DRAFT, "title": title, "description": description, "type": "object",
             "properties": {**properties, "nonfinite": _NONFINITE},
-            "required": _required(properties), "additionalProperties": False}
+            "required": [name for name in _required(properties) if name not in optional],
+            "additionalProperties": False}
 
 
 def _reading(quantity: str, unit: str) -> dict:
@@ -155,7 +160,29 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
                        "8 BROWNOUT, 16 BRAKE"),
     "samples_missed": _integer("sample periods that passed without a sample before this cycle [1]: the gap in "
                                "sequence numbers since the previous cycle, as the ride loop passed it to "
-                               "Pipeline.output", 0)})
+                               "Pipeline.output", 0),
+    "late_periods": _integer("sample periods this sample reached the host later than the link's fixed latency, "
+                             "from its timestamp against the host's arrival clock, as the ride loop passed it to "
+                             "Pipeline.output [1] (optional: absent in older logs, read as 0)", 0),
+    "stop_request": _integer("the ride loop's stop request passed to Pipeline.output [1]: 0 none, 1 ride time "
+                             "over, 2 operator (Ctrl-C / SIGTERM) (optional, read as 0)", 0),
+    "samples_dropped": _integer("samples the ride loop received before this one and dropped by the sequence rule: "
+                                "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0),
+    "crc": _integer("CRC-32 of this message's other fields as recorded (sample_checksum) [1]: an edit or damage "
+                    "after recording no longer matches it (optional: absent in older logs, then not checked)", 0)},
+    optional=("late_periods", "stop_request", "samples_dropped", "crc"))
+
+#: the /htv/sample fields :func:`sample_checksum` covers, in order
+CHECKSUM_FIELDS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed", "late_periods",
+                   "stop_request", "samples_dropped")
+_CHECKSUMMED = struct.Struct("<" + "q" * len(CHECKSUM_FIELDS))
+_ZEROS = (0,) * len(CHECKSUM_FIELDS)
+
+
+def sample_checksum(message: dict) -> int:
+    """The ``crc`` of a /htv/sample message: CRC-32 (zlib) of its :data:`CHECKSUM_FIELDS`
+    as little-endian int64, a missing optional field as 0."""
+    return zlib.crc32(_CHECKSUMMED.pack(*map(message.get, CHECKSUM_FIELDS, _ZEROS)))
 
 _MEASUREMENTS = _message_schema("htv.Measurements", "the sample's counts converted to SI with plausibility flags", {
     "gyro": _reading("gyro pitch rate ωP", "rad/s"),
@@ -217,6 +244,25 @@ _SUPERVISOR = _message_schema("htv.SupervisorState", "the safety supervisor's st
     "reason": _string("why the supervisor is in this mode"),
     "flags": _integer("supervisor flag bits [1] (defined by htv_ctrl.supervisor)")})
 
+_TRUTH = _message_schema("htv.SimTruth", "the simulated vehicle's true state at every simulated sample (also "
+                         "those the transport dropped); only a simulated ride's log has it, and replay never "
+                         "reads it", {
+    "t_ns": _integer("the sample's timestamp [ns] (the log time)"),
+    "t": _number("the physics' time [s] (it waits while the vehicle stands on its stand)"),
+    "pitch": _number("true chassis pitch θP [rad] (+ forward)"),
+    "pitch_rate": _number("true chassis pitch rate ωP [rad/s]"),
+    "speed": _number("true forward speed of the axle v [m/s]"),
+    "yaw_error": _number("true yaw error δ − δ_ref [rad]"),
+    "yaw_rate": _number("true yaw rate δ̇ [rad/s]"),
+    "fallen": _boolean("the footplate is on the ground (|θP| reached the plant's ground_contact_angle)"),
+    "slipping": _boolean("either wheel slips"),
+    "bridge": _integer("what the H-bridges did over the sample period that ended here [1]: 0 drive, 1 brake, "
+                       "2 coast (disarmed)", 0),
+    "duty_left": _number("left duty the bridge applied over that period [1] (0 unless driving)"),
+    "duty_right": _number("right duty the bridge applied over that period [1] (0 unless driving)"),
+    "current_left": _number("left motor current at the sample [A]"),
+    "current_right": _number("right motor current at the sample [A]")})
+
 #: the shape of Foxglove's foxglove.Log (github.com/foxglove/foxglove-sdk schemas/jsonschema/Log.json),
 #: so events show in Foxglove's Log panel
 _EVENTS = {
@@ -267,10 +313,13 @@ CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(TOPIC_TIMING, _TIMING),
     ChannelSpec(TOPIC_SUPERVISOR, _SUPERVISOR),
     ChannelSpec(TOPIC_EVENTS, _EVENTS),
+    ChannelSpec(TOPIC_TRUTH, _TRUTH),
 )
 CHANNEL_BY_TOPIC = {spec.topic: spec for spec in CHANNELS}
-#: the channels a version-1 log must register (a recorder registers all of them at the start)
-REQUIRED_TOPICS = tuple(spec.topic for spec in CHANNELS)
+#: the channels a log may lack: a recorder registers them with their first message
+OPTIONAL_TOPICS = (TOPIC_TRUTH,)
+#: the channels a log must register (a recorder registers all of them at the start)
+REQUIRED_TOPICS = tuple(spec.topic for spec in CHANNELS if spec.topic not in OPTIONAL_TOPICS)
 
 
 # -- messages --------------------------------------------------------------------------

@@ -3,7 +3,8 @@
 Why a process.  A writer *thread* that encodes JSON holds the GIL, and a control thread
 woken by its next sample then waits up to ``sys.getswitchinterval()`` (5 ms) for it — fifty
 deadlines at 1 kHz.  So the control thread only packs one fixed-layout struct per cycle
-(plain floats and ints) and hands it to a non-blocking pipe: cycles are batched up to
+(plain floats and ints; a simulated ride adds one per sample for ``/htv/truth``,
+:meth:`Recorder.record_truth`) and hands it to a non-blocking pipe: cycles are batched up to
 ``PIPE_BUF`` bytes (about ten; one ``write(2)`` per batch, atomic at that size), events
 and supervisor states go at once with the batch before them.  A child process (``python -c`` running
 :func:`serve_writer`) decodes the structs, builds the JSON messages of
@@ -52,6 +53,7 @@ from replay import logformat as lf
 
 if TYPE_CHECKING:  # the writer process imports this module: keep it light
     from htv_hw.hal import Sample
+    from htv_hw.sim.vehicle import SampleTruth
     from replay.pipeline import PipelineOutput, PipelineState
 
 #: the writer closes its chunk and writes to the OS at least this often [s]
@@ -106,7 +108,8 @@ _CYCLE, _CycleRecord = _layout(
     *_HEADER_FIELDS, ("cycle", "Q"),
     ("arrival_ns", "q"), ("written_ns", "q"), ("period_ns", "q"), ("overrun", "?"),
     ("sample_t_ns", "q"), ("seq", "q"), ("gyro", "q"), ("tilt", "q"), ("pot", "q"), ("battery", "q"),
-    ("status", "q"), ("samples_missed", "q"),
+    ("status", "q"), ("samples_missed", "q"), ("late_periods", "q"), ("stop_request", "q"),
+    ("samples_dropped", "q"),
     ("gyro_value", "d"), ("gyro_flags", "q"), ("tilt_value", "d"), ("tilt_flags", "q"),
     ("pot_value", "d"), ("pot_flags", "q"), ("battery_value", "d"), ("battery_flags", "q"),
     ("theta", "d"), ("omega", "d"), ("gyro_bias", "d"), ("nis", "d"), ("delta", "d"), ("delta_dot", "d"),
@@ -120,10 +123,15 @@ _CYCLE, _CycleRecord = _layout(
 _EVENT, _EventRecord = _layout(*_HEADER_FIELDS, ("level", "B"), ("line", "Q"), ("message_len", "H"),
                                ("name_len", "H"), ("file_len", "H"))
 _SUPERVISOR, _SupervisorRecord = _layout(*_HEADER_FIELDS, ("flags", "q"), ("mode_len", "H"), ("reason_len", "H"))
+#: a simulated sample's truth: the fields of htv_hw.sim.vehicle.SampleTruth after t_ns (the header's), in order
+_TRUTH_FIELDS = (("t", "d"), ("pitch", "d"), ("pitch_rate", "d"), ("speed", "d"), ("yaw_error", "d"),
+                 ("yaw_rate", "d"), ("fallen", "?"), ("slipping", "?"), ("bridge", "q"), ("duty_left", "d"),
+                 ("duty_right", "d"), ("current_left", "d"), ("current_right", "d"))
+_TRUTH, _TruthRecord = _layout(*_HEADER_FIELDS, *_TRUTH_FIELDS)
 
-_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE = 1, 2, 3, 4
+_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE, _KIND_TRUTH = 1, 2, 3, 4, 5
 _FIXED_SIZE = {_KIND_CYCLE: _CYCLE.size, _KIND_EVENT: _EVENT.size, _KIND_SUPERVISOR: _SUPERVISOR.size,
-               _KIND_CLOSE: _HEADER.size}
+               _KIND_CLOSE: _HEADER.size, _KIND_TRUTH: _TRUTH.size}
 _pack_cycle = _CYCLE.pack
 _CYCLE_SIZE = _CYCLE.size
 
@@ -296,9 +304,12 @@ class Recorder:
 
     # -- the control thread's calls ------------------------------------------------------
     def record_cycle(self, t_ns: int, sample: Sample, out: PipelineOutput, timing: CycleTiming,
-                     state: PipelineState, samples_missed: int = 0) -> None:
-        """Queue one cycle: the raw ``sample`` and the ``samples_missed`` the loop passed
-        to ``Pipeline.output`` with it (the replay inputs), what the pipeline made of them
+                     state: PipelineState, samples_missed: int = 0, late_periods: int = 0, stop_request: int = 0,
+                     samples_dropped: int = 0) -> None:
+        """Queue one cycle: the raw ``sample`` and the ``samples_missed``, ``late_periods``
+        and ``stop_request`` the loop passed to ``Pipeline.output`` with it (the replay
+        inputs), the ``samples_dropped`` (duplicates, late ones) the loop received before
+        it and did not pass on, what the pipeline made of them
         (``out``), ``state`` after this cycle's Step 5 (for K̂P, K̂D, K) and the loop
         ``timing``; logged at ``t_ns`` [ns, microcontroller clock].  Costs the caller about 1.5 µs
         with hot caches, 5–7 µs in a 1 kHz loop that sleeps between cycles (see
@@ -315,7 +326,7 @@ class Recorder:
                 _KIND_CYCLE, _CYCLE_SIZE, self.drops, t_ns, self._cycles,
                 timing.arrival_ns, timing.written_ns, timing.period_ns, timing.overrun,
                 sample.t_ns, sample.seq, sample.gyro, sample.tilt, sample.pot, sample.battery, sample.status,
-                samples_missed, r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags,
+                samples_missed, late_periods, stop_request, samples_dropped, r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags,
                 r.battery.value, r.battery.flags,
                 c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot, ctl.accel, ctl.observer.torque,
                 p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
@@ -326,10 +337,26 @@ class Recorder:
             self._local_error(f"cycle {self._cycles} at t={t_ns} ns not recordable: {err}")
             return
         self._cycles += 1
-        if self._batched + _CYCLE_SIZE > _PIPE_BUF:
+        self._queue(data)
+
+    def record_truth(self, truth: SampleTruth) -> None:
+        """Queue a simulated sample's truth (``/htv/truth``, logged at ``truth.t_ns``),
+        batched like the cycles: for :attr:`htv_hw.sim.vehicle.SimVehicle.on_sample`.
+        Never blocks; a value that cannot be packed is counted in :attr:`errors`."""
+        try:
+            data = _TRUTH.pack(_KIND_TRUTH, _TRUTH.size, self.drops, *truth)
+        except (struct.error, TypeError) as err:
+            self._local_error(f"truth at t={truth[0]!r} ns not recordable: {err}")
+            return
+        self._queue(data)
+
+    def _queue(self, data: bytes) -> None:
+        """Add ``data`` to the batch, handing the batch to the pipe first when it would
+        outgrow PIPE_BUF."""
+        if self._batched + len(data) > _PIPE_BUF:
             self._flush()
         self._batch.append(data)
-        self._batched += _CYCLE_SIZE
+        self._batched += len(data)
 
     def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
         """Send an event (Foxglove Log panel) now, with the cycles batched before it:
@@ -362,10 +389,7 @@ class Recorder:
 
     def _send_now(self, data: bytes) -> None:
         """Queue ``data`` behind the batch and hand both to the pipe now."""
-        if self._batched + len(data) > _PIPE_BUF:
-            self._flush()
-        self._batch.append(data)
-        self._batched += len(data)
+        self._queue(data)
         self._flush()
 
     def _flush(self) -> None:
@@ -536,10 +560,14 @@ class _FileSink:
 
 
 def _cycle_messages(r) -> tuple:
-    """The channel messages of one cycle record, as (topic, message dict) pairs."""
+    """The channel messages of one cycle record, as (topic, message dict) pairs; the
+    sample's with its checksum (:func:`replay.logformat.sample_checksum`)."""
+    sample = {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
+              "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
+              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped}
+    sample["crc"] = lf.sample_checksum(sample)
     return (
-        (lf.TOPIC_SAMPLE, {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
-                           "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed}),
+        (lf.TOPIC_SAMPLE, sample),
         (lf.TOPIC_MEASUREMENTS, {"gyro": {"value": r.gyro_value, "flags": r.gyro_flags},
                                  "tilt": {"value": r.tilt_value, "flags": r.tilt_flags},
                                  "pot": {"value": r.pot_value, "flags": r.pot_flags},
@@ -574,9 +602,8 @@ class _LogWriter:
         self.mcap = Writer(self.sink, compression=CompressionType.ZSTD, index_types=lf.INDEX_TYPES)
         self.mcap.start(profile=lf.PROFILE, library=f"htv {metadata[lf.META_FORMAT]['htv']}")
         self.channel_ids = {}
-        for spec in lf.CHANNELS:
-            schema_id = self.mcap.register_schema(spec.schema_name, lf.SCHEMA_ENCODING, spec.schema_bytes())
-            self.channel_ids[spec.topic] = self.mcap.register_channel(spec.topic, lf.MESSAGE_ENCODING, schema_id)
+        for topic in lf.REQUIRED_TOPICS:
+            self.register(topic)
         for name, record in metadata.items():
             self.mcap.add_metadata(name, record)
         self.sequence = collections.Counter()
@@ -587,11 +614,21 @@ class _LogWriter:
         self.errors_reported = 0
         self.mcap.flush()
 
+    def register(self, topic: str) -> int:
+        """Register the channel of ``topic`` (schema and channel records); its id."""
+        spec = lf.CHANNEL_BY_TOPIC[topic]
+        schema_id = self.mcap.register_schema(spec.schema_name, lf.SCHEMA_ENCODING, spec.schema_bytes())
+        self.channel_ids[topic] = self.mcap.register_channel(topic, lf.MESSAGE_ENCODING, schema_id)
+        return self.channel_ids[topic]
+
     def add(self, topic: str, t_ns: int, message: dict, sequence: int | None = None) -> None:
+        channel = self.channel_ids.get(topic)
+        if channel is None:  # an optional channel, registered with its first message
+            channel = self.register(topic)
         if sequence is None:
             sequence = self.sequence[topic]
             self.sequence[topic] += 1
-        self.mcap.add_message(self.channel_ids[topic], t_ns, lf.encode_message(message), t_ns,
+        self.mcap.add_message(channel, t_ns, lf.encode_message(message), t_ns,
                               sequence & 0xFFFFFFFF)
         self.messages += 1
 
@@ -629,6 +666,9 @@ class _LogWriter:
                 self.add(lf.TOPIC_EVENTS, t_ns, {"timestamp": lf.foxglove_time(t_ns), "level": r.level,
                                                  "message": texts[0], "name": texts[1], "file": texts[2],
                                                  "line": r.line})
+            elif kind == _KIND_TRUTH:
+                r = _TruthRecord._make(_TRUTH.unpack_from(buffer, pos))
+                self.add(lf.TOPIC_TRUTH, t_ns, {"t_ns": t_ns, **{name: getattr(r, name) for name, _ in _TRUTH_FIELDS}})
             elif kind == _KIND_SUPERVISOR:
                 r = _SupervisorRecord._make(_SUPERVISOR.unpack_from(buffer, pos))
                 mode, reason = _split(buffer, pos + _SUPERVISOR.size, (r.mode_len, r.reason_len))

@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "replay": "tools.replay_cmd",
     "identify": "tools.identify_cmd",
     "tune": "tools.tune_cmd",
+    "sweep": "tools.sweep_cmd",
 }
 
 #: the exit status of a command whose output pipe closed (128 + SIGPIPE, as a shell reports it)

@@ -108,6 +108,11 @@ def rider(value: str | None) -> Rider | str:
     return load_rider(value)
 
 
+def rider_file(args: argparse.Namespace) -> str | None:
+    """The --rider option's file (an input of the command), None for a preset or none."""
+    return args.rider if args.rider is not None and os.path.isfile(args.rider) else None
+
+
 def vehicle_options(args: argparse.Namespace) -> dict:
     """Keyword options of the simulated vehicle."""
     return {"rider": rider(args.rider), "scenario": args.scenario or "lean-and-turn", "seed": args.seed or 0,

@@ -62,7 +62,8 @@ def _probe_file(out: Output) -> None:
         raise ConfigError(f"{out.flag} {path}: cannot write it: {_reason(err)}") from None
 
 
-def _make_directory(out: Output) -> None:
+def make_directory(out: Output) -> None:
+    """Create the output directory ``out`` (and its parents) now, or ConfigError."""
     try:
         Path(out.path).mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -99,4 +100,4 @@ def check_outputs(outputs: list[Output], inputs: list[tuple[str, str]], force: b
         if exists and not force:
             raise ConfigError(f"{out.flag} {out.path} already exists (use --force to overwrite it)")
     for out in outputs:
-        (_make_directory if out.directory else _probe_file)(out)
+        (make_directory if out.directory else _probe_file)(out)

@@ -74,7 +74,7 @@ GOOD_SAMPLE = Sample(5_000_000, 1, 10, 20, 30, 40, 0)
     (Sample(1_000, 1, 70_000, 20, 30, 40, 0), ["gyro=70000"]),
     (Sample(1_000, 1, 10, -1, 30, 40, 0), ["tilt=-1"]),
     (Sample(1_000, 1, 10, 20, 30, -2, 0), ["battery=-2"]),
-    (Sample(1_000, 1, 10, 20, 30, 40, 0x20), ["status=32"]),
+    (Sample(1_000, 1, 10, 20, 30, 40, 0x80), ["status=128"]),
     (Sample(1_000.0, 1, 10, 20, 30, 40, 0), ["Sample"]),
     (PwmCommand(1, 1.0001, 0.0), ["duty_left=1.0001"]),
     (PwmCommand(1, 0.0, math.nan), ["duty_right=nan"]),
@@ -102,7 +102,7 @@ def test_encoder_rejects_values_the_frame_cannot_carry(msg, words):
     raw_frame(1, MessageType.ARM, 3, b"\x02"),
     raw_frame(17, MessageType.SAMPLE, 3, bytes(14) + (-2).to_bytes(2, "little", signed=True)
               + b"\x00"),
-    raw_frame(17, MessageType.SAMPLE, 3, bytes(16) + b"\x20"),
+    raw_frame(17, MessageType.SAMPLE, 3, bytes(16) + b"\x80"),
     raw_frame(16, MessageType.SAMPLE, 3, bytes(16)),
     raw_frame(1, MessageType.HEARTBEAT, 3, b"\x00"),
     raw_frame(0, 0x00, 3, b""),
@@ -139,14 +139,17 @@ def test_resync_resumes_after_the_false_sync_not_after_its_claimed_length():
     assert (decoder.stats.frames_bad, decoder.stats.bytes_discarded) == (1, 10)
 
 
-def test_frames_lost_counts_sequence_gaps_per_type_wrap_aware():
+def test_sequence_numbers_are_counted_per_type_by_the_sequence_rule():
     decoder = StreamDecoder(DOWNLINK)
-    seqs = [65533, 65535, 0, 3, 3, 2, 4]  # gap 1, wrap, gap 2, repeat, step back, gap 1
-    decoder.feed(b"".join(encode_command(PwmCommand(s, 0.0, 0.0)) for s in seqs))
+    seqs = [65533, 65535, 0, 3, 3, 2, 4, 60000]  # gap 1, wrap, gap 2, repeat, step back, next, restart
+    out = decoder.feed(b"".join(encode_command(PwmCommand(s, 0.0, 0.0)) for s in seqs))
     decoder.feed(encode_heartbeat(Heartbeat(100)) + encode_heartbeat(Heartbeat(105)))
     decoder.feed(encode_arm(ArmRequest(7, True)))
-    assert decoder.stats.frames_ok == len(seqs) + 3
-    assert decoder.stats.frames_lost == (1 + 2 + 1) + 4
+    assert [m.seq for m in out] == seqs  # every intact frame is returned; dropping is the receiver's call
+    stats = decoder.stats
+    assert stats.frames_ok == len(seqs) + 3
+    assert stats.frames_lost == (1 + 2) + 4
+    assert (stats.duplicates, stats.late, stats.restarts) == (1, 1, 1)
 
 
 def test_partial_frame_is_kept_across_feeds():

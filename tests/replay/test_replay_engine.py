@@ -25,7 +25,7 @@ def record(path, hal, config, duration_s, scenario):
     pipeline = Pipeline(config)
     with Recorder(path, {"config": config, "devices": pipeline.devices, "scenario": scenario},
                   background=False) as recorder:
-        summary = RideLoop(hal, pipeline, recorder, read_timeout_s=1.0).run(duration_s)
+        summary = RideLoop(hal, pipeline, recorder, read_timeout_s=1.0, stop_timeout_s=0.0).run(duration_s)
     assert recorder.drops == 0 and recorder.errors == 0
     return summary
 
@@ -50,9 +50,7 @@ def test_a_sim_log_replays_exactly(tmp_path, rider, filter_kind):
     assert report.cycles == summary["cycles"] > 0
     assert report.exact and report.mismatches == 0 and report.first_mismatch is None
     assert report.max_abs_diff == 0.0 and report.truncated_at is None
-    if filter_kind == "lpf":  # the first-order filters fall on the sim; the fall is a decision replayed too
-        assert summary["final_mode"] == "FALLEN"
-        assert engine.replay(engine.load_ride(log)).modes[-1] == "FALLEN"
+    assert engine.replay(engine.load_ride(log)).modes[-1] == summary["final_mode"]
 
 
 def test_a_log_with_lost_frames_replays_exactly_with_the_samples_missed(tmp_path):

@@ -169,6 +169,17 @@ CASES: list[tuple[str, tuple[str, ...], str]] = [
     ("sim-device-samples-text", ("sim-device", "--serial", "pty", "--samples", "many"), "--samples"),
     ("paper-out-empty", ("paper", "--out", ""), "--out"),
     ("bench-loop-out-directory", ("bench", "loop", "--cycles", "10", "--out", "{dir}"), "directory"),
+    # -- htv sweep ------------------------------------------------------------------------------
+    ("sweep-seed-negative", ("sweep", "--seeds", "-1", "--duration", "0.5"), "--seeds"),
+    ("sweep-duration-zero", ("sweep", "--duration", "0"), "exclusive"),
+    ("sweep-jobs-zero", ("sweep", "--jobs", "0", "--duration", "0.5"), "--jobs"),
+    ("sweep-report-proc", ("sweep", "--report", "/proc/s", "--duration", "0.5"), "/proc/s"),
+    ("sweep-rider-mass-zero", ("sweep", "--riders", "0", "--duration", "0.5"), "mass"),
+    ("sweep-rider-not-utf8", ("sweep", "--riders", "{bad_utf8}", "--duration", "0.5"), "UTF-8"),
+    ("sweep-set-duplicated", ("sweep", "--set", "pitch.xi=1", "--set", "pitch.xi=1.1", "--duration", "0.5"),
+     "pitch.xi"),
+    ("ride-stop-time-negative", ("ride", "--stop-time", "-1", "--duration", "1", "--fast"), "--stop-time"),
+    ("sim-device-truth-out-existing", ("sim-device", "--serial", "pty", "--truth-out", "{file}"), "--force"),
     # -- flags that argparse refuses (the one-line convention covers them too) -------------
     ("unknown-flag", ("inspect", "{log}", "--bogus"), "--bogus"),
     ("bench-no-subcommand", ("bench",), "bench"),

@@ -1,6 +1,7 @@
 """`htv ride --out`: the recorded ride, its schemas, Ctrl-C, and the bad inputs before arming."""
 
 import json
+import math
 import signal
 import subprocess
 import sys
@@ -9,8 +10,12 @@ import time
 import jsonschema
 import pytest
 
+from htv_ctrl.config import ControllerConfig
+from htv_hw.hal import open_hal
 from replay import logformat
 from replay.logreader import RideLog
+from replay.pipeline import ride_pipeline
+from replay.ride import RideLoop
 
 from cli_runner import htv
 
@@ -18,8 +23,8 @@ from cli_runner import htv
 @pytest.fixture(scope="module")
 def ride_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("ride") / "ride.mcap"
-    proc = htv("ride", "--duration", "8", "--fast", "--out", str(path), "--json")
-    assert proc.returncode == 0, proc.stderr
+    proc = htv("ride", "--duration", "8", "--fast", "--out", str(path), "--json", "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr  # no controlled stop: cut when the ride time is over
     return path, json.loads(proc.stdout)
 
 
@@ -36,6 +41,37 @@ def test_the_log_validates_against_its_schemas_and_matches_the_ride(ride_log):
     assert summary["log"]["drops"] == 0 and summary["log"]["errors"] == 0
 
 
+def test_a_simulated_ride_log_carries_the_truth_and_still_replays_exactly(tmp_path):
+    path = tmp_path / "pushed.mcap"
+    proc = htv("ride", "--duration", "10", "--fast", "--fault", "frames:drop=0.02@0", "--fault",
+               "chassis:push=800@6", "--out", str(path), "--json")
+    assert proc.returncode == 1, proc.stderr          # the push topples it: a fault
+    log = RideLog.open(path)
+    validator = jsonschema.Draft202012Validator(logformat.CHANNEL_BY_TOPIC[logformat.TOPIC_TRUTH].schema)
+    truth = list(log.messages(logformat.TOPIC_TRUTH))
+    for t_ns, message in truth:
+        validator.validate(json.loads(logformat.encode_message(message)))
+        assert message["t_ns"] == t_ns
+    period_ns = 5_000_000
+    assert [t for t, _ in truth] == [period_ns * k for k in range(1, len(truth) + 1)]  # every simulated sample
+    samples = [m["t_ns"] for _, m in log.messages(logformat.TOPIC_SAMPLE)]
+    assert len(samples) < len(truth) and set(samples) <= {t for t, _ in truth}    # dropped frames have truth too
+    pitch_before = max(abs(m["pitch"]) for _, m in truth if m["t"] < 6.0)
+    pitch_after = max(abs(m["pitch"]) for _, m in truth if m["t"] >= 6.0)
+    assert pitch_before < math.radians(5.0) < math.radians(10.0) < pitch_after   # the push tips it over
+    assert any(m["bridge"] == 0 and m["duty_left"] != 0.0 for _, m in truth)      # it drove before
+    check = htv("replay", str(path), "--check", "--json")
+    assert check.returncode == 0, check.stdout + check.stderr
+    assert json.loads(check.stdout)["mismatches"] == 0
+    # the same ride again in this process: the logged truth is the simulator's, bit for bit
+    again = []
+    with open_hal("sim", rate_hz=200.0, paced=False, rider="85", scenario="lean-and-turn", seed=0,
+                  faults=["frames:drop=0.02@0", "chassis:push=800@6"]) as hal:
+        hal.vehicle.on_sample = again.append
+        RideLoop(hal, ride_pipeline(ControllerConfig())).run(10.0)
+    assert [m for _, m in truth] == [s._asdict() for s in again]
+
+
 def test_inspect_summarises_the_log(ride_log):
     path, summary = ride_log
     proc = htv("inspect", str(path), "--json")
@@ -44,20 +80,69 @@ def test_inspect_summarises_the_log(ride_log):
     assert info["duration_s"] == pytest.approx(8.0, abs=0.01)
     assert info["channels"]["/htv/command"] == 1600 and info["format_version"] == logformat.FORMAT_VERSION
     assert info["drops"] == 0 and isinstance(info["events"], list) and "overruns" in info
+    gaps = info["gaps"]
+    assert (gaps["missing_seq"], gaps["sequence_restarts"], gaps["out_of_sequence"], gaps["samples_dropped"]) == \
+        (0, 0, 0, 0) and gaps["max_late_periods"] == summary["max_late_periods"]
+    text = htv("inspect", str(path)).stdout
+    assert "0 missing sequence numbers, 0 restarts, 0 dropped by the ride loop (duplicates, late)" in text
 
 
-def test_sigint_stops_the_motors_then_closes_the_log(tmp_path):
-    path = tmp_path / "interrupted.mcap"
+def interrupted_ride(path, signals, *args):
+    """A real-time ride sent ``signals`` (SIGINT / SIGTERM) 3 s in, 0.1 s apart; (exit status, summary, log)."""
     proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "ride", "--duration", "60", "--out", str(path),
-                             "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--json", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     time.sleep(3.0)
-    proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    summary = json.loads(out)
+    for sig in signals:
+        proc.send_signal(sig)
+        time.sleep(0.1)
+    out, err = proc.communicate(timeout=60)
+    assert err == "" or proc.returncode, err
+    return proc.returncode, json.loads(out), RideLog.open(path)
+
+
+def loop_events(log):
+    return [m["message"] for _, m in log.messages("/htv/events") if m["name"] == "loop"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_asks_for_a_controlled_stop_within_the_stop_time_then_closes_the_log(tmp_path, sig):
+    # the supervisor of this code does not answer the stop request yet: the stop runs its
+    # whole --stop-time (1 s = 200 cycles), the request logged on every one, then cuts
+    status, summary, log = interrupted_ride(tmp_path / "interrupted.mcap", [sig], "--stop-time", "1")
     assert summary["stopped_early"] and 100 < summary["cycles"] < 12000
-    log = RideLog.open(path)
     assert log.indexed and log.counts["/htv/sample"] == summary["cycles"]
+    requests = [m["stop_request"] for _, m in log.messages("/htv/sample")]
+    assert requests.count(2) == summary["stop_cycles"] == 200 and requests[-200:] == [2] * 200
+    events = loop_events(log)
+    assert any(e.startswith("ride end requested: operator stop") for e in events)
+    assert any(e.startswith("controlled stop cut short: not at rest and disarmed after 1 s") for e in events)
+    assert (summary["stop"], status) == ("cut", 3)
+
+
+def test_a_second_sigint_cuts_at_once(tmp_path):
+    status, summary, log = interrupted_ride(tmp_path / "cut.mcap", [signal.SIGINT, signal.SIGINT])
+    assert (summary["stop"], status) == ("cut", 3)
+    assert 0 < summary["stop_cycles"] < 200   # 0.1 s between the two signals, not the 15 s stop time
+    assert any(e.startswith("controlled stop cut short: a second stop request") for e in loop_events(log))
+
+
+def test_a_ride_that_ends_at_rest_and_disarmed_is_a_completed_stop_with_status_0(tmp_path):
+    # the tilt sensor disconnected from the start: the supervisor never arms, so the vehicle
+    # is at rest and disarmed when the ride time is over
+    path = tmp_path / "rest.mcap"
+    proc = htv("ride", "--duration", "2", "--fast", "--json", "--fault", "tilt:disconnect@0", "--out", str(path))
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert (summary["stop"], summary["final_mode"]) == ("completed", "DISARMED")
+    log = RideLog.open(path)
+    assert [m["mode"] for _, m in log.messages("/htv/supervisor")][-1] != "RUNNING"
+    assert any(e.startswith("controlled stop complete: at rest and disarmed") for e in loop_events(log))
+
+
+def test_help_lists_the_exit_statuses():
+    out = htv("ride", "--help").stdout
+    for line in ("0  completed", "0  operator", "3  cut", "4  fallen", "5  link lost", "6  log error"):
+        assert line in out
 
 
 @pytest.mark.parametrize("out,extra,message", [
