@@ -210,8 +210,8 @@ def run(args: argparse.Namespace) -> int:
     from replay import batch
 
     tasks = batch.plan(args.logs, args.check, args.settings, args.filter, args.out, args.report, args.force)
-    check_outputs([out for t in tasks for out in (Output("--out", t.out), Output("--report", t.report, directory=True))],
-                  [("the ride log", log) for log in args.logs], args.force)
+    outputs = [out for t in tasks for out in (Output("--out", t.out), Output("--report", t.report, directory=True))]
+    check_outputs(outputs, [("the ride log", log) for log in args.logs], args.force)
     started = time.perf_counter()
     on_result = _LinesInOrder() if len(tasks) > 1 and not args.json else batch.ignore
     results = batch.run_batch(tasks, args.jobs, args.scheduler, on_result=on_result)

@@ -72,8 +72,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="identification ride: add a known band-limited torque to the commands (see htv identify)")
     p.add_argument("--excite-torque", type=number(0.0, 1000.0, unit="N*m"), nargs=2, metavar=("PITCH", "YAW"),
                    help="--excite: rms torques on C_theta and C_delta in N*m (default 6 3)")
-    p.add_argument("--excite-band", type=number(0.0, 1000.0, lo_exclusive=True, unit="Hz"), nargs=2, metavar=("LOW", "HIGH"),
-                   help="--excite: frequency band in Hz (default 0.3 4)")
+    p.add_argument("--excite-band", type=number(0.0, 1000.0, lo_exclusive=True, unit="Hz"), nargs=2,
+                   metavar=("LOW", "HIGH"), help="--excite: frequency band in Hz (default 0.3 4)")
     p.add_argument("--excite-window", type=number(0.0, 86400.0, unit="s"), nargs=2, metavar=("T0", "T1"),
                    help="--excite: on from T0 to T1 s of ride time (default 8 to min(39.5, duration))")
     p.add_argument("--excite-seed", type=seed, metavar="N", help="--excite: seed of the excitation noise (default 0)")

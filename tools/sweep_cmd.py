@@ -43,7 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", action="append", metavar="N", help="seeds, e.g. 0:2 or 0,5 (default 0)")
     p.add_argument("--controllers", action="append", metavar="NAME",
                    help=f"named configurations: {', '.join(sweep.CONTROLLERS)} (default default)")
-    p.add_argument("--duration", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), metavar="S", help="ride length in s (default: each scenario's own)")
+    p.add_argument("--duration", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), metavar="S",
+                   help="ride length in s (default: each scenario's own)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one configuration key of every controller (repeatable)")
     p.add_argument("--jobs", type=count(1, 1024), default=1, metavar="N", help="ride in N processes")

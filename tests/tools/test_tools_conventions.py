@@ -139,3 +139,35 @@ def test_a_batch_hands_over_each_logs_result_as_it_finishes(jobs):
     results = batch.run_batch(batch.plan(logs, check=True), jobs, on_result=handed.__setitem__)
     assert [r["path"] for r in results] == logs
     assert [handed[i] for i in range(len(logs))] == results
+
+
+def test_a_host_started_before_its_device_waits_for_the_first_sample(tmp_path):
+    """`htv ride` on a serial line whose device starts a second later (a real pty, the
+    device emulator serving the simulated vehicle on its master side): the first sample
+    may take up to --first-sample-timeout (default 5 s), so the ride goes ahead.  It ends
+    with --stop-time 0 (motors cut when the ride time is over) to be short."""
+    import threading
+    import time
+
+    from htv_hw.emulator import McuEmulator
+    from htv_hw.sim.vehicle import SimVehicle
+    from htv_hw.transport.pty import PtyDeviceLink, open_pty
+
+    master, path = open_pty()
+    link = PtyDeviceLink(master)
+    emulator = McuEmulator(SimVehicle(rate_hz=200.0, stand_until_armed=True), link, watchdog_s=0.05)
+    host = subprocess.Popen([sys.executable, "-m", "tools.cli", "ride", "--backend", f"serial:{path}",
+                             "--duration", "1", "--stop-time", "0", "--json"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        time.sleep(1.0)  # the host is up and waiting; the old 0.5 s wait would have given up by now
+        device = threading.Thread(target=emulator.serve, args=(12_000,), daemon=True)  # more than the ride takes
+        device.start()
+        out, err = host.communicate(timeout=60)
+        emulator.stop()
+        device.join(timeout=10)
+    finally:
+        link.close()
+    assert host.returncode == 3, err   # the ride time is over and --stop-time 0 cuts at once (status 3)
+    summary = json.loads(out)
+    assert summary["stop"] == "cut" and summary["cycles"] == 200 and summary["faults"] == []
