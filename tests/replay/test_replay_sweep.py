@@ -205,7 +205,7 @@ def test_riders_of_every_mass_and_height_and_rider_files(tmp_path):
     path = tmp_path / "tall.toml"
     path.write_text("mass = 120\nheight = 2.05\n")
     assert [(r.mass, r.height) for r in sweep.riders([f"60,{path}"], [1.75])] == [(60, 1.75), (120, 2.05)]
-    with pytest.raises(ConfigError, match="20-200 kg"):
+    with pytest.raises(ConfigError, match="mass must be <= 200.0, got 300.0"):
         sweep.riders(["300"], [1.75])
 
 

@@ -44,8 +44,8 @@ def test_the_human_form_lists_the_faults(tmp_path):
 
 
 @pytest.mark.parametrize("args, words", [
-    (["--riders", "300"], "20-200 kg"),
-    (["--heights", "2.9"], "1.0-2.3 m"),
+    (["--riders", "300"], "mass must be <= 200.0, got 300.0"),
+    (["--heights", "2.9"], "height must be <= 2.3, got 2.9"),
     (["--riders", "a:b"], "bad rider mass"),
     (["--faults", "gyro:melt@1"], "unknown fault kind"),
     (["--controllers", "nope"], "unknown controller"),
