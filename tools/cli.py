@@ -122,7 +122,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, unknown = build_parser(argv[0] if argv and argv[0] in COMMANDS else None).parse_known_args(argv)
     except BrokenPipeError:  # --help into a closed pipe
-        return _quiet_broken_pipe()
+        if _stdout_closed():
+            return _quiet_broken_pipe()
+        raise
     except SystemExit as done:  # --help, --version, or a flag refused (its line is printed): a status, not a raise
         return done.code if isinstance(done.code, int) else 0
     if unknown:  # reported by the subcommand, not by the top-level parser
