@@ -27,8 +27,9 @@ from htv_hw.sim.hal import SimHal
 from replay.pipeline import ride_pipeline
 from replay.recorder import Recorder
 from replay.ride import DEFAULT_STOP_TIMEOUT_S, STOPS, RideLoop
-from tools.options import (add_controller_options, add_vehicle_options, controller_config,
-                           refuse_vehicle_options, vehicle_options)
+from tools.options import (add_controller_options, add_vehicle_options, controller_config, number,
+                           refuse_vehicle_options, rider_file, seed, vehicle_options)
+from tools.paths import Output, check_outputs
 
 
 #: the exit status of each way a ride ends (the summary's ``stop``, :data:`replay.ride.STOPS`);
@@ -51,13 +52,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--backend", default="sim", metavar="SPEC",
                    help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
-    p.add_argument("--duration", type=float, default=60.0, metavar="S", help="ride length in seconds (default 60)")
+    p.add_argument("--duration", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), default=60.0, metavar="S",
+                   help="ride length in seconds (default 60)")
+    p.add_argument("--first-sample-timeout", type=number(0.0, 3600.0, lo_exclusive=True, unit="s"), default=5.0,
+                   metavar="S", help="how long to wait for the backend's first sample, so the host may start "
+                                     "before the device (default 5 s)")
     p.add_argument("--fast", action="store_true",
                    help="sim: simulated time as fast as possible (default: real time)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", metavar="RIDE.mcap", help="record the ride to this MCAP log")
     p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
-    p.add_argument("--stop-time", type=float, default=DEFAULT_STOP_TIMEOUT_S, metavar="S",
+    p.add_argument("--stop-time", type=number(0.0, 600.0, unit="s"), default=DEFAULT_STOP_TIMEOUT_S, metavar="S",
                    help="longest controlled stop at the end of the ride, in seconds of samples, before the motors "
                         f"are cut (default {DEFAULT_STOP_TIMEOUT_S:g})")
     p.add_argument("--on-log-error", choices=("continue", "disarm"), default="continue",
@@ -66,19 +71,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="show a status line on stderr while riding (default: when stderr is a terminal)")
     p.add_argument("--excite", action="store_true",
                    help="identification ride: add a known band-limited torque to the commands (see htv identify)")
-    p.add_argument("--excite-torque", type=float, nargs=2, metavar=("PITCH", "YAW"),
+    p.add_argument("--excite-torque", type=number(0.0, 1000.0, unit="N*m"), nargs=2, metavar=("PITCH", "YAW"),
                    help="--excite: rms torques on C_theta and C_delta in N*m (default 6 3)")
-    p.add_argument("--excite-band", type=float, nargs=2, metavar=("LOW", "HIGH"),
-                   help="--excite: frequency band in Hz (default 0.3 4)")
-    p.add_argument("--excite-window", type=float, nargs=2, metavar=("T0", "T1"),
+    p.add_argument("--excite-band", type=number(0.0, 1000.0, lo_exclusive=True, unit="Hz"), nargs=2,
+                   metavar=("LOW", "HIGH"), help="--excite: frequency band in Hz (default 0.3 4)")
+    p.add_argument("--excite-window", type=number(0.0, 86400.0, unit="s"), nargs=2, metavar=("T0", "T1"),
                    help="--excite: on from T0 to T1 s of ride time (default 8 to min(39.5, duration))")
-    p.add_argument("--excite-seed", type=int, metavar="N", help="--excite: seed of the excitation noise (default 0)")
+    p.add_argument("--excite-seed", type=seed, metavar="N", help="--excite: seed of the excitation noise (default 0)")
     add_controller_options(p)
     add_vehicle_options(p)
 
 
 def excitation(args: argparse.Namespace):
-    """The --excite options' :class:`~replay.identify.Excitation` (validated), or None."""
+    """The --excite options' Excitation (replay.identify, validated), or None."""
     given = [flag for flag in ("excite_torque", "excite_band", "excite_window", "excite_seed")
              if getattr(args, flag) is not None]
     if not args.excite:
@@ -93,6 +98,8 @@ def excitation(args: argparse.Namespace):
         raise ConfigError(f"--excite-window must satisfy 0 <= T0 < T1 <= --duration ({args.duration:g} s), "
                           f"got {start:g} {stop:g}")
     pitch, yaw = args.excite_torque or (default.pitch_torque_rms, default.yaw_torque_rms)
+    if args.excite_band is not None and not args.excite_band[0] < args.excite_band[1]:
+        raise ConfigError(f"--excite-band must satisfy LOW < HIGH, got {args.excite_band[0]:g} {args.excite_band[1]:g}")
     return Excitation(pitch_torque_rms=pitch, yaw_torque_rms=yaw, band_hz=tuple(args.excite_band or default.band_hz),
                       start_s=start, stop_s=stop, seed=args.excite_seed or 0)
 
@@ -148,10 +155,8 @@ def _status_writer(text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 0.0 < args.duration <= 86400.0:
-        raise ConfigError(f"--duration must be between 0 and 86400 s, got {args.duration}")
-    if not 0.0 <= args.stop_time <= 600.0:
-        raise ConfigError(f"--stop-time must be between 0 and 600 s, got {args.stop_time}")
+    check_outputs([Output("--out", args.out)],
+                  [("the --config file", args.config), ("the --rider file", rider_file(args))], args.force)
     config = controller_config(args)
     excite = excitation(args)
     pipeline = ride_pipeline(config, excite)
@@ -168,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
             if isinstance(hal, SimHal):   # the simulator's truth on its own channel, /htv/truth
                 hal.vehicle.on_sample = recorder.record_truth
         loop = RideLoop(hal, pipeline, recorder, _status_writer if show_status else None,
-                        disarm_on_log_error=args.on_log_error == "disarm", stop_timeout_s=args.stop_time)
+                        disarm_on_log_error=args.on_log_error == "disarm", stop_timeout_s=args.stop_time,
+                        first_read_timeout_s=args.first_sample_timeout)
         previous = {sig: signal.signal(sig, lambda *_: loop.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             summary = loop.run(args.duration)   # stops the motors before it returns

@@ -22,32 +22,38 @@ from typing import TextIO
 from htv_ctrl.errors import ConfigError
 from htv_hw.emulator import McuEmulator
 from htv_hw.sim.vehicle import SimVehicle
-from tools.options import add_vehicle_options, vehicle_options
+from tools.options import add_vehicle_options, count, number, rider_file, vehicle_options
+from tools.paths import Output, check_outputs
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     where = p.add_mutually_exclusive_group(required=True)
     where.add_argument("--serial", choices=("pty",), help="serve the serial protocol on a new pty")
     where.add_argument("--can", choices=("slcan",), help="emulate an slcan CAN adapter on a new pty")
-    p.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="sample rate (default 200)")
-    p.add_argument("--watchdog-ms", type=float, default=50.0, metavar="MS",
+    p.add_argument("--rate", type=number(0.0, 10_000.0, lo_exclusive=True, unit="Hz"), default=200.0, metavar="HZ",
+                   help="sample rate (default 200)")
+    p.add_argument("--watchdog-ms", type=number(1.0, 10_000.0, unit="ms"), default=50.0, metavar="MS",
                    help="command watchdog: PWM off after this long without a command (default 50)")
-    p.add_argument("--bitrate", type=int, default=500_000, help="CAN bit rate (default 500000)")
+    p.add_argument("--bitrate", type=int, metavar="BIT/S",
+                   help="--can: the bus bit rate, one of the slcan rates (default 500000)")
     p.add_argument("--lockstep", action="store_true",
                    help="send the next sample as soon as a command answers the last (tests), not in real time")
-    p.add_argument("--samples", type=int, metavar="N", help="stop after N samples (default: serve until killed)")
+    p.add_argument("--samples", type=count(1, 10**12), metavar="N",
+                   help="stop after N samples (default: serve until killed)")
     p.add_argument("--fallback", action=argparse.BooleanOptionalAction, default=True,
                    help="balance on the microcontroller's own law when the host falls silent, stop, then cut "
                         "(default); --no-fallback cuts the motors when the watchdog trips")
     p.add_argument("--truth-out", metavar="FILE.json",
                    help="on exit, write the vehicle's true final state (pitch, speed, fallen, ...) and the "
                         "microcontroller's status as JSON")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --truth-out file")
     add_vehicle_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 1.0 <= args.watchdog_ms <= 10_000.0:
-        raise ConfigError(f"--watchdog-ms must be between 1 and 10000, got {args.watchdog_ms}")
+    if args.serial and args.bitrate is not None:
+        raise ConfigError("--bitrate applies to --can only: a serial link has no bus bit rate")
+    check_outputs([Output("--truth-out", args.truth_out)], [("the --rider file", rider_file(args))], args.force)
     truth_file = open_truth_file(args.truth_out) if args.truth_out else None
     vehicle = SimVehicle(rate_hz=args.rate, stand_until_armed=True, **vehicle_options(args))
     if args.serial:
@@ -58,7 +64,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         from htv_hw.transport.slcan_emulator import SlcanAdapter
 
-        adapter = SlcanAdapter(bus_bitrate=args.bitrate)
+        try:
+            adapter = SlcanAdapter(**({} if args.bitrate is None else {"bus_bitrate": args.bitrate}))
+        except ConfigError as err:
+            raise ConfigError(f"--bitrate: {err}") from None
         path, link = adapter.port_name, adapter.device_link()
     print(path, flush=True)
     emulator = McuEmulator(vehicle, link, watchdog_s=args.watchdog_ms / 1000.0, lockstep=args.lockstep,

@@ -22,6 +22,9 @@ import argparse
 import json
 
 from replay import sweep, sweep_report
+from htv_ctrl.errors import ConfigError
+from tools.options import SEED_MAX, count, number
+from tools.paths import Output, make_directory
 
 _DEFAULTS = {"riders": ["85"], "heights": ["1.75"], "scenarios": ["lean-and-turn"], "faults": [sweep.NO_FAULT],
              "seeds": ["0"], "controllers": ["default"]}
@@ -40,10 +43,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", action="append", metavar="N", help="seeds, e.g. 0:2 or 0,5 (default 0)")
     p.add_argument("--controllers", action="append", metavar="NAME",
                    help=f"named configurations: {', '.join(sweep.CONTROLLERS)} (default default)")
-    p.add_argument("--duration", type=float, metavar="S", help="ride length in s (default: each scenario's own)")
+    p.add_argument("--duration", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), metavar="S",
+                   help="ride length in s (default: each scenario's own)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one configuration key of every controller (repeatable)")
-    p.add_argument("--jobs", type=int, default=1, metavar="N", help="ride in N processes")
+    p.add_argument("--jobs", type=count(1, 1024), default=1, metavar="N", help="ride in N processes")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                    help="ride on this Dask distributed scheduler's workers (pip install 'htv[cluster]')")
     p.add_argument("--json", action="store_true", help='print {"rides": [...], "totals": {...}}')
@@ -63,9 +67,12 @@ def _names(args: argparse.Namespace, name: str) -> list[str]:
 def tasks(args: argparse.Namespace) -> list:
     """The sweep's rides from the options (ConfigError for a bad one)."""
     heights = sweep.parse_values(_given(args, "heights"), float, "height")
+    seeds = sweep.parse_values(_given(args, "seeds"), int, "seed")
+    for value in seeds:
+        if not 0 <= value <= SEED_MAX:
+            raise ConfigError(f"--seeds: a seed must be from 0 to {SEED_MAX}, got {value}")
     return sweep.plan(sweep.riders(_given(args, "riders"), heights), _names(args, "scenarios"),
-                      sweep.fault_entries(_given(args, "faults")),
-                      sweep.parse_values(_given(args, "seeds"), int, "seed"), _names(args, "controllers"),
+                      sweep.fault_entries(_given(args, "faults")), seeds, _names(args, "controllers"),
                       args.duration, args.set)
 
 
@@ -94,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
     rides = tasks(args)
     if args.report:
         sweep_report.check_report(args.report, args.force)
+        make_directory(Output("--report", args.report, directory=True))  # an unwritable place fails now
     result = sweep.sweep(rides, args.jobs, args.scheduler)   # a bar on stderr when it is a terminal
     if args.report:
         result["totals"]["report"] = sweep_report.write_report(result, args.report, args.force)

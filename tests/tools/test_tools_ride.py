@@ -37,12 +37,12 @@ def test_ride_with_a_rider_file_and_settings(tmp_path):
     (("--backend", "serial:/dev/ttyUSB9", "--rider", "60"), "--rider applies to the sim backend only"),
     (("--set", "pitch.gamma=3"), "pitch.gamma (γ1) must be <= 0"),
     (("--set", "pitch.bogus=3"), "unknown config key pitch.bogus"),
-    (("--rider", "70"), "rider file 70: cannot read config"),
+    (("--rider", "70"), "--rider '70' is neither a preset (60, 85, 87 kg) nor a rider file"),
     (("--fault", "tilt:explode@3"), "fault"),
     (("--config", "/nonexistent.toml"), "cannot read config /nonexistent.toml"),
-    (("--duration", "-1"), "--duration must be between"),
+    (("--duration", "-1"), "argument --duration: must be greater than 0 s (exclusive) and at most 86400 s"),
     (("--rate", "5000"), "rate_hz must be <= 1000"),
-    (("--stop-time", "-1"), "--stop-time must be between 0 and 600 s"),
+    (("--stop-time", "-1"), "argument --stop-time: must be at least 0 s and at most 600 s"),
 ])
 def test_bad_input_is_one_line_with_status_2(args, message):
     proc = htv("ride", "--duration", "1", *args)  # each fails before any motor is armed

@@ -146,7 +146,7 @@ def test_help_lists_the_exit_statuses():
 
 
 @pytest.mark.parametrize("out,extra,message", [
-    ("/nonexistent-dir/ride.mcap", (), "cannot create ride log /nonexistent-dir/ride.mcap"),
+    ("/nonexistent-dir/ride.mcap", (), "--out /nonexistent-dir/ride.mcap: no directory /nonexistent-dir"),
     ("/dev/full", ("--force",), "/dev/full"),
     ("EXISTING", (), "already exists (use --force to overwrite it)"),
 ])
