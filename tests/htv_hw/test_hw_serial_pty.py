@@ -115,10 +115,11 @@ def test_host_not_reading_fills_the_pty_and_frames_are_dropped_whole(pty_link):
         assert received[0] == sample(0) and received[-1] == sample(4000)
         assert decoder.stats.frames_bad == 0  # never a frame cut by another
         assert len(received) + link.samples_dropped == 4001
-        if link.samples_dropped <= RESTART_THRESHOLD:
-            assert decoder.stats.frames_lost == link.samples_dropped
-        else:  # more than a live link can lose: the sequence rule reads the jump as a restarted counter
-            assert (decoder.stats.frames_lost, decoder.stats.restarts) == (0, 1)
+        # each jump between received frames is a loss the decoder counts, or, beyond what a live
+        # link can lose, a restarted counter (the sequence rule); the pty may drop in several runs
+        steps = [(b.seq - a.seq) % 65536 for a, b in zip(received, received[1:])]
+        assert decoder.stats.frames_lost == sum(d - 1 for d in steps if d <= RESTART_THRESHOLD)
+        assert decoder.stats.restarts == sum(d > RESTART_THRESHOLD for d in steps)
     finally:
         os.close(host)
 
