@@ -124,7 +124,7 @@ class FilterConfig:
                                             "sustains", "m/s²", min=0.0, legacy=0.0)
     gyro_accel_max: float = _f(20.0, "a gyro sample that differs from the last one used by more than this "
                                      "times the period is an outlier (a spike): the last one is used instead, "
-                                     "once (0 = off); healthy rides of 45-130 kg riders "
+                                     "for at most bridge_max_periods, unless two in a row agree (0 = off); healthy rides of 45-130 kg riders "
                                      "change the rate by at most 2.4 rad/s² between samples", "rad/s²",
                                min=0.0, legacy=0.0)
     tilt_gate: float = _f(9.0, "Kalman: a tilt sample whose NIS (ν²/S) is above this is an outlier and does "

@@ -150,7 +150,9 @@ class ControllerState(NamedTuple):
     previous samples, the wheel speed commands of (34)/(35) [rad/s], the axle
     acceleration they command [m/s²] (for the tilt sensor's compensation), the
     gyro-lost observer's state, the last gyro rate the estimator used [rad/s] (NaN:
-    none) and the consecutive periods bridged on it (``bridged``)."""
+    none), the consecutive periods bridged on it (``bridged``) and the last gyro
+    reading as read [rad/s] (``gyro_raw``: two outliers in a row that agree are a real
+    change, two that do not are spikes)."""
 
     estimator: Any   # FirstOrderState or TiltGyroState, by the filter kind
     delta_rate: DerivativeState
@@ -163,6 +165,7 @@ class ControllerState(NamedTuple):
     observer: TiltObserverState
     gyro_used: float = math.nan
     bridged: int = 0
+    gyro_raw: float = math.nan
 
 
 class CycleOutput(NamedTuple):
@@ -199,6 +202,7 @@ class CycleOutput(NamedTuple):
     observer: TiltObserverState
     gyro_used: float = math.nan
     bridged: int = 0
+    gyro_raw: float = math.nan
 
 
 def build_regulator(channel: str, cfg: RegulatorConfig, config: ControllerConfig) -> AdaptiveRegulator:
@@ -280,8 +284,9 @@ class Controller:
 
         Bridging (beyond the paper; ``filter.bridge_max_periods``): a gyro sample more
         than ``gyro_accel_max``·T from the last one used is a spike and the last rate is used
-        instead, once (a second such sample in a row is a real change: a push or a fall
-        must not lag); a cycle with both pitch sensors flagged predicts on the last rate; and
+        instead — unless it agrees with the outlier before it (two in a row that agree are a
+        real change: a push or a fall must not lag); a cycle with both pitch sensors
+        flagged predicts on the last rate; and
         ``periods_missed`` sample periods without a sample before this one are predicted
         through on it, one estimator step each with no tilt update — each for at most
         ``bridge_max_periods`` in a row, after which a lost estimate is lost."""
@@ -289,8 +294,9 @@ class Controller:
         tilt_ok, gyro_ok = meas.tilt_ok, meas.gyro_ok
         omega_gyro, held, bridged = meas.omega_gyro, state.gyro_used, 0
         can_bridge = held == held and state.bridged < self._bridge_max
-        if gyro_ok and can_bridge and not state.bridged and abs(omega_gyro - held) > self._gyro_step_max:
-            omega_gyro, bridged = held, 1          # a spike (one sample): hold the last rate once
+        if (gyro_ok and can_bridge and abs(omega_gyro - held) > self._gyro_step_max
+                and not (state.bridged and abs(omega_gyro - state.gyro_raw) <= self._gyro_step_max)):
+            omega_gyro, bridged = held, state.bridged + 1   # a spike: hold the last rate
         elif not (tilt_ok or gyro_ok):
             if not can_bridge:
                 return self._estimate_lost(state, theta_ref)
@@ -337,7 +343,7 @@ class Controller:
                            s_pitch, s_yaw,
                            c_theta, c_delta, c_left, c_right, wl, wr, duty_l, duty_r, accel, finite,
                            est_state, rate_state, theta_ref, steering, observer,
-                           omega_gyro if gyro_ok else _NAN, bridged)
+                           omega_gyro if gyro_ok else _NAN, bridged, meas.omega_gyro)
 
     def _estimate_lost(self, state: ControllerState, theta_ref: float) -> CycleOutput:
         """A cycle with neither pitch sensor valid: no estimate (NaN), zero duties,
@@ -367,10 +373,12 @@ class Controller:
             yaw = RegulatorState(y.kp_hat, y.kd_hat, y.k_robust, out.delta, out.delta_dot, y.t)
         if engaged:
             return ControllerState(out.estimator, out.delta_rate, pitch, yaw, out.omega_left, out.omega_right,
-                                   out.accel, state.cycle + 1, out.observer, out.gyro_used, out.bridged)
+                                   out.accel, state.cycle + 1, out.observer, out.gyro_used, out.bridged,
+                                   out.gyro_raw)
         o = out.observer
         return ControllerState(out.estimator, out.delta_rate, pitch, yaw, 0.0, 0.0, 0.0, state.cycle + 1,
-                               TiltObserverState(o.theta, o.omega, o.disturbance, 0.0), out.gyro_used, out.bridged)
+                               TiltObserverState(o.theta, o.omega, o.disturbance, 0.0), out.gyro_used, out.bridged,
+                               out.gyro_raw)
 
     def step(self, state: ControllerState, meas: Measurements, theta_ref: float = 0.0,
              steer: bool = True) -> tuple[ControllerState, CycleOutput]:

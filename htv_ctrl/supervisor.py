@@ -490,7 +490,7 @@ class Supervisor:
         if samples_missed >= c.stream_lost_periods:
             if mode != _STREAM_LOST and mode != _FALLBACK:
                 return _STREAM_LOST, f"no sample for {samples_missed} periods"
-        elif fallback_began and mode != _FALLBACK and mode != _FALLEN:
+        elif fallback_began and (_IS_ENGAGED[mode] or mode == _STREAM_LOST):
             return _FALLBACK, "the microcontroller balances on its own (it missed the host's commands)"
         elif _IS_ENGAGED[mode]:
             if not estimate_ok:

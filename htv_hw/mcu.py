@@ -104,14 +104,18 @@ class Microcontroller:
 
     def tick(self, now: float) -> None:
         """The watchdog at ``now`` [s]: trip after ``watchdog_s`` without a host message;
-        an armed vehicle goes to its fallback."""
+        an armed vehicle the host was driving (its last command without brake) goes to
+        its fallback."""
         if now - self._last_rx <= self.watchdog_s:
             return
         if not self.tripped:
             self.watchdog_trips += 1
             self.tripped = True
         self._handover = False   # an ARM 1 followed by silence hands nothing over
-        if self.phase == Phase.ARMED and self.fallback is not None and self.estimate is not None:
+        # only a vehicle the host was driving falls back: one it held at zero with brake (not
+        # engaged, or fallen) stays braked, as the host asked
+        driving = not self.last_cmd.brake
+        if self.phase == Phase.ARMED and driving and self.fallback is not None and self.estimate is not None:
             self._start_fallback()
 
     # -- the samples ----------------------------------------------------------------------

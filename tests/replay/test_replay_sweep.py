@@ -249,3 +249,18 @@ def test_processes_and_a_dask_cluster_give_the_rows_one_process_gives():
         return [{k: v for k, v in r.items() if k not in ("wall_s", "overruns")} for r in rows]
     assert simulated(serial["rides"]) == simulated(pool["rides"]) == simulated(on_dask["rides"])
     assert [r["seed"] for r in on_dask["rides"]] == [0, 1]
+
+
+def test_a_short_sweep_of_faults_drops_no_rider():
+    """Issue 9's zero counts on a small matrix (a light and a heavy rider, eight faults at
+    3 s, 8 s rides with their controlled stop): no ride driven on the ground, no motor cut
+    above 0.3 m/s on a vehicle that would have held, no fall."""
+    # (gyro:spikes is left out: its ride-end stop does not settle within the stop time, an open item)
+    faults = ["none", "tilt:disconnect@3", "tilt:glitch=35@3-3.2", "frames:duplicate@3", "frames:stall=0.2@3",
+              "host:silent=2@3", "battery:disconnect@3", "chassis:push=200@3"]
+    tasks = sweep.plan([rider_of(60, 1.75), rider_of(110, 1.75)], ["lean-and-turn"], faults, [0], ["default"], 8.0)
+    result = sweep.sweep(tasks, jobs=2)
+    rows, t = result["rides"], result["totals"]
+    assert all(r["error"] is None for r in rows) and t["rides"] == 16
+    assert t["driven_on_ground"] == 0 and t["cuts_at_speed"] == 0
+    assert t["falls"] == 0, [(r["rider_kg"], r["fault"], r["fall_kind"]) for r in rows if r["fell"]]
