@@ -265,6 +265,14 @@ class SupervisorConfig:
     gyro_outliers_per_s: float = _f(5.0, "gyro spikes held by the estimator (filter.gyro_accel_max) at this rate, "
                                          "averaged over 1 s, are a fault: logged, speed limited, riding on (0 = off)",
                                     "1/s", min=0.0, legacy=0.0)
+    steer_error_max: float = _f(math.radians(2.0), "a yaw error |δ| held beyond this while steering means the "
+                                                   "drive does not follow (a weak motor, a slipping wheel): a "
+                                                   "fault logged, riding on — a speed limit or a stop drops a "
+                                                   "rider on a weak motor (healthy 45-130 kg rides stay "
+                                                   "within 0.4°; a left motor at 30 % passes 3° within 1.3 s; "
+                                                   "0 = off)", "rad", min=0.0, max=1.0, legacy=0.0)
+    steer_error_s: float = _f(0.25, "how long the yaw error must stay beyond steer_error_max", "s", gt=0.0,
+                              max=10.0)
     battery_sensor_check: bool = _f(True, "a battery reading that was valid and is lost for sensor_fault_s raises "
                                           "a fault: low battery can no longer be seen, so the speed is limited",
                                     "", legacy=False)

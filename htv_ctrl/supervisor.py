@@ -97,6 +97,8 @@ class Fault(enum.IntFlag):
     BROWNOUT = 0x100       # the microcontroller reported a supply brownout
     GYRO_SPIKES = 0x200    # the estimator held gyro spikes at gyro_outliers_per_s: riding on, speed limited
     TILT_OUTLIERS = 0x400  # the estimator refused tilt samples for sensor_fault_s in a row: riding on, limited
+    DRIVE = 0x800          # the yaw error stayed beyond steer_error_max (a weak motor, a slipping wheel): logged,
+                           # riding on — a speed limit or a stop asks the weak drive for more and drops the rider
 
 
 # plain ints and module-level members: IntFlag arithmetic and Enum attribute lookups cost
@@ -104,7 +106,7 @@ class Fault(enum.IntFlag):
 _TILT, _GYRO, _POT, _DISAGREEMENT = int(Fault.TILT), int(Fault.GYRO), int(Fault.POT), int(Fault.DISAGREEMENT)
 _BATTERY_LOW, _BATTERY_EMPTY, _OVERDUE = int(Fault.BATTERY_LOW), int(Fault.BATTERY_EMPTY), int(Fault.SHUTDOWN_OVERDUE)
 _BATTERY_SENSOR, _BROWNOUT, _GYRO_SPIKES = int(Fault.BATTERY_SENSOR), int(Fault.BROWNOUT), int(Fault.GYRO_SPIKES)
-_TILT_OUTLIERS = int(Fault.TILT_OUTLIERS)
+_TILT_OUTLIERS, _DRIVE = int(Fault.TILT_OUTLIERS), int(Fault.DRIVE)
 _PITCH_SENSOR = _TILT | _GYRO | _DISAGREEMENT
 _NO_ARMING = _TILT | _GYRO | _POT | _DISAGREEMENT | _BATTERY_EMPTY | _BROWNOUT
 _LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR | _GYRO_SPIKES | _TILT_OUTLIERS   # faults that limit the speed
@@ -164,7 +166,8 @@ class SupervisorState(NamedTuple):
     the estimate showed meanwhile, consecutive cycles of a lost battery reading, and the
     device status bits of the last sample, the held gyro spikes per second (averaged
     over 1 s), the consecutive tilt samples the estimator refused (``tilt_refused``) and
-    the last sample's lateness (``late_periods``)."""
+    the last sample's lateness (``late_periods``), and the consecutive steering cycles
+    with the yaw error beyond ``steer_error_max`` (``steer_error_cycles``)."""
 
     mode: Mode = Mode.DISARMED
     mode_cycles: int = 0
@@ -192,6 +195,7 @@ class SupervisorState(NamedTuple):
     gyro_spikes: float = 0.0
     tilt_refused: int = 0
     late_periods: int = 0
+    steer_error_cycles: int = 0
 
 
 class SupervisorDecision(NamedTuple):
@@ -221,7 +225,7 @@ class Supervisor:
     __slots__ = ("config", "nis_gate", "rate_hz", "period_s", "wheel_radius", "_arm_cycles", "_fault_cycles",
                  "_nis_cycles", "_stuck_cycles", "_hold_cycles", "_shutdown_cycles", "_warning_cycles", "_ref_step",
                  "_leak", "_battery_alpha", "_decel_step", "_caps", "_integral_bound", "_fall_cycles",
-                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked", "_spike_decay")
+                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked", "_spike_decay", "_steer_cycles")
 
     def __init__(self, config: SupervisorConfig, rate_hz: float, wheel_radius: float, nis_gate: float = 0.0) -> None:
         self.config = config
@@ -243,6 +247,7 @@ class Supervisor:
         self._shutdown_cycles = cycles(c.shutdown_s)
         self._fall_cycles = c.fall_cycles
         self._spike_decay = math.exp(-T)                      # the spike rate's 1 s average, per cycle
+        self._steer_cycles = cycles(c.steer_error_s) if c.steer_error_max > 0.0 else 0
         distrusted = _DISAGREEMENT if c.disagreement_masks_gyro else 0
         self._gyro_unusable = _GYRO | distrusted              # faults for which the controller ignores the gyro
         self._masked = _TILT | _GYRO | _POT | distrusted      # faults that mask a sensor from the controller
@@ -335,6 +340,11 @@ class Supervisor:
         # tilt samples the estimator refused as outliers (NIS above its gate), in a row
         refused = bool(self.nis_gate) and nis > self.nis_gate and meas.tilt_ok
         tilt_refused = min(state.tilt_refused + 1, n_fault) if refused else 0
+        # the drive not following the steering: the yaw error |δ| held beyond steer_error_max
+        steer_off = (self._steer_cycles and engaged_before and cycle.steering and meas.pot_ok
+                     and abs(cycle.delta) > c.steer_error_max)
+        steer_error_cycles = min(state.steer_error_cycles + 1, self._steer_cycles) if steer_off else 0
+        drive_fault = steer_error_cycles == self._steer_cycles > 0
         status = inputs.device_status if c.device_status_check else 0
         if status != state.device_status:
             events = _status_events(state.device_status, status, engaged_before) or None
@@ -346,10 +356,12 @@ class Supervisor:
                                                        f"sample {late} periods late: the stream stalled")]
         if (tilt_flagged == n_fault or gyro_flagged == n_fault or pot_flagged == n_fault or nis_high == self._nis_cycles
                 or gyro_repeats == self._stuck_cycles > 0 or battery_v < c.battery_low_v or tilt_stuck
-                or battery_flagged == n_fault or status & _STATUS_BROWNOUT or spiking or tilt_refused == n_fault):
+                or battery_flagged == n_fault or status & _STATUS_BROWNOUT or spiking or tilt_refused == n_fault
+                or drive_fault):
             faults, found = self._new_faults(faults, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                              nis_high, nis_mean, battery_v, tilt, tilt_stuck, tilt_motion,
-                                             battery_flagged, status, spiking, tilt_refused == n_fault)
+                                             battery_flagged, status, spiking, tilt_refused == n_fault, drive_fault,
+                                             cycle.delta)
             if found:
                 events = (events or []) + found
 
@@ -406,15 +418,15 @@ class Supervisor:
         new_state = SupervisorState(target, mode_cycles, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                     nis_high, faults, battery_v, shutdown_cycles, stopped_cycles, limit, integral,
                                     theta_ref, steer, fall_cycles, nis_mean, tilt, tilt_repeats, tilt_motion,
-                                    battery_flagged, status, gyro_spikes, tilt_refused, late)
+                                    battery_flagged, status, gyro_spikes, tilt_refused, late, steer_error_cycles)
         return new_state, SupervisorDecision(target, duty_l, duty_r, brake, engaged, speed, limit, theta_ref, steer,
                                              tuple(events) if events else _NO_EVENTS)
 
     # -- pieces ----------------------------------------------------------------------
     def _new_faults(self, faults: int, tilt_flagged: int, gyro_flagged: int, pot_flagged: int, gyro: float,
                     gyro_repeats: int, nis_high: int, nis: float, battery_v: float, tilt: float, tilt_stuck: bool,
-                    tilt_motion: float, battery_flagged: int, status: int, spiking: bool, tilt_refused: bool
-                    ) -> tuple[int, list[SupervisorEvent] | None]:
+                    tilt_motion: float, battery_flagged: int, status: int, spiking: bool, tilt_refused: bool,
+                    drive_fault: bool, delta: float) -> tuple[int, list[SupervisorEvent] | None]:
         """The faults found this cycle latched into ``faults``, with their events (None:
         none new)."""
         c = self.config
@@ -473,6 +485,13 @@ class Supervisor:
                                           f"tilt reading {math.degrees(tilt):.1f}° refused as an outlier for "
                                           f"{c.sensor_fault_s:g} s (beyond the estimator's 3σ gate): riding on, "
                                           "speed limited"))
+        if drive_fault and not faults & _DRIVE:
+            faults |= _DRIVE
+            events.append(SupervisorEvent(Level.ERROR, "drive_fault",
+                                          f"yaw error {math.degrees(delta):.1f}° beyond "
+                                          f"{math.degrees(c.steer_error_max):g}° for {c.steer_error_s:g} s: the drive "
+                                          "does not follow the steering (a weak motor or a slipping wheel): "
+                                          "riding on, no speed change"))
         if status & _STATUS_BROWNOUT and not faults & _BROWNOUT:
             faults |= _BROWNOUT
             events.append(SupervisorEvent(Level.ERROR, "brownout",

@@ -242,6 +242,15 @@ def test_device_status_changes_are_events_and_its_fallback_is_not_fought():
     assert "brownout" in [e.name for e in d.events] and d.mode == Mode.SAFETY_SHUTDOWN
 
 
+def test_a_yaw_error_the_drive_cannot_take_out_is_a_logged_drive_fault():
+    run = Run().arm()
+    run.step(n=cycles(SUP.steer_error_s) - 1, cyc=cycle()._replace(delta=SUP.steer_error_max * 1.1, steering=True))
+    run.step(cyc=cycle()._replace(delta=-0.5 * SUP.steer_error_max, steering=True))     # back within: the count restarts
+    assert not run.state.faults
+    run.step(n=cycles(SUP.steer_error_s), cyc=cycle()._replace(delta=SUP.steer_error_max * 1.1, steering=True))
+    assert run.events()[-1] == "drive_fault" and run.state.mode == Mode.RUNNING      # logged, riding on
+
+
 def test_a_frozen_gyro_reading_while_riding_counts_as_failed():
     frozen = Measurements(0.0, 0.0123, 0.0, 25.0)
     n = cycles(SUP.gyro_stuck_s)

@@ -59,3 +59,15 @@ def test_a_heavy_riders_sway_is_no_sensor_disagreement():
     seen = _ride(rider_of(120, 1.75), [], 20.0)
     assert "sensor_disagreement" not in seen["events"] and not seen["fell"]
     assert seen["modes"] <= {Mode.DISARMED, Mode.ARMING, Mode.RUNNING}
+
+
+def test_a_weak_motor_is_found_by_the_steering_it_cannot_follow_and_logged():
+    seen = _ride(rider_of(45, 1.75), ["motor_left:weak=0.3@8"], 11.0)
+    assert "drive_fault" in seen["events"] and Mode.FALLEN not in seen["modes"] and not seen["fell"]
+    assert Mode.LIMITED not in seen["modes"]     # ridden through: a speed limit would ask the weak drive for more
+
+
+def test_a_light_riders_shutdown_after_a_gyro_fault_finishes_at_rest():
+    seen = _ride(rider_of(50, 1.75), ["gyro:disconnect@8"], 22.0)
+    assert seen["events"].count("disarmed") == 1 and not seen["fell"]
+    assert Mode.SAFETY_SHUTDOWN in seen["modes"] and Mode.FALLEN not in seen["modes"]
