@@ -544,7 +544,8 @@ class Supervisor:
             # from the device's fallback only once it hears the host again (its watchdog clear)
             ready = (estimate_ok and abs(theta) < c.arm_pitch and abs(omega) < c.arm_rate
                      and not faults & _NO_ARMING and samples_missed == 0 and late == 0 and not stop
-                     and not (mode == _FALLBACK and status & _STATUS_WATCHDOG))
+                     and not (mode == _FALLBACK and status & _STATUS_WATCHDOG)
+                     and not status & _STATUS_ADC_OVERRUN)      # no arming on counts that repeat
             if mode == _ARMING:
                 if not ready:
                     return _DISARMED, self._not_ready_reason(estimate_ok, theta, omega, faults)
@@ -606,7 +607,7 @@ class Supervisor:
 
 _STATUS_BROWNOUT, _STATUS_FALLBACK, _STATUS_FALLBACK_DONE = (int(Status.BROWNOUT), int(Status.FALLBACK),
                                                          int(Status.FALLBACK_DONE))
-_STATUS_WATCHDOG = int(Status.WATCHDOG_TRIPPED)
+_STATUS_WATCHDOG, _STATUS_ADC_OVERRUN = int(Status.WATCHDOG_TRIPPED), int(Status.ADC_OVERRUN)
 _STOP_REASONS = {int(StopRequest.RIDE_END): "ride time over: stopping", int(StopRequest.OPERATOR): "operator stop: stopping"}
 
 #: (level when set, level when cleared, what the bit means) of each device status bit; ARMED and

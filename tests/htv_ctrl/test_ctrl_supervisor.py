@@ -242,6 +242,19 @@ def test_device_status_changes_are_events_and_its_fallback_is_not_fought():
     assert "brownout" in [e.name for e in d.events] and d.mode == Mode.SAFETY_SHUTDOWN
 
 
+def test_no_arming_while_the_device_reports_an_adc_overrun():
+    from htv_ctrl.device_status import Status
+
+    run = Run()
+    overrun = int(Status.ARMED | Status.ADC_OVERRUN)
+    for _ in range(cycles(SUP.arm_s) * 2):
+        run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=overrun))
+    assert d.mode == Mode.DISARMED
+    for _ in range(cycles(SUP.arm_s) + 2):
+        run.state, d = run.sup.step(run.state, SupervisorInputs(OK, cycle(), device_status=int(Status.ARMED)))
+    assert d.mode == Mode.RUNNING
+
+
 def test_a_yaw_error_the_drive_cannot_take_out_is_a_logged_drive_fault():
     run = Run().arm()
     run.step(n=cycles(SUP.steer_error_s) - 1, cyc=cycle()._replace(delta=SUP.steer_error_max * 1.1, steering=True))
