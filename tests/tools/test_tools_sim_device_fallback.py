@@ -45,8 +45,10 @@ def test_a_host_stopped_for_2_s_mid_ride_leaves_the_vehicle_at_rest_upright(tmp_
     truth = json.loads(truth_path.read_text())
     state = truth["state"]
     assert state["x"] > 3.0                                  # it did ride
-    assert not state["fallen"]
-    assert abs(state["pitch"]) < math.radians(15.0) and abs(state["speed"]) < 0.1
+    assert not state["fallen"] and abs(state["pitch"]) < math.radians(15.0)   # upright
     assert truth["watchdog_trips"] >= 1
-    # balanced by the device to rest (STANDING), or taken back by the host once it heard it again (ARMED)
+    # balanced by the device to rest (STANDING), or taken back by the host once it heard it
+    # again (ARMED: the handover; the host then rides on as the scenario's rider leans)
     assert truth["mcu_phase"] in ("STANDING", "ARMED")
+    if truth["mcu_phase"] == "STANDING":
+        assert abs(state["speed"]) < 0.1
