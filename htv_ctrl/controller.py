@@ -309,8 +309,8 @@ class Controller:
         if self._accel_compensation and tilt_ok and math.isfinite(theta_tilt):
             # the accelerometer reads sin θ − v̇/g: add back the commanded v̇, bounded by
             # what the vehicle can do (a non-finite reading goes on to make the cycle non-finite)
-            accel = max(-self._accel_max, min(self._accel_max, state.accel))
-            theta_tilt = math.asin(max(-1.0, min(1.0, math.sin(theta_tilt) + accel / GRAVITY)))
+            compensated = max(-self._accel_max, min(self._accel_max, state.accel))
+            theta_tilt = math.asin(max(-1.0, min(1.0, math.sin(theta_tilt) + compensated / GRAVITY)))
         est_state, est = self.estimator.step(estimator_state, theta_tilt, omega_gyro, tilt_ok, gyro_ok)
         obs_theta, obs_omega, obs_dist = self.observer.estimate(state.observer, meas.theta_tilt, tilt_ok)
         theta, omega = (est.theta, est.omega) if gyro_ok else (obs_theta, obs_omega)

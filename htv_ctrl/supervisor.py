@@ -318,10 +318,11 @@ class Supervisor:
         tilt_stuck = tilt_repeats == self._tilt_stuck_cycles > 0 and tilt_motion > c.tilt_stuck_motion
         # gyro/tilt disagreement: the NIS, averaged over nis_filter_s (or each sample's)
         nis = cycle.nis
+        refused = bool(self.nis_gate) and nis > self.nis_gate   # a tilt sample the estimator refused
         if self._nis_alpha == 1.0:
             nis_mean = nis
         else:
-            counted = nis == nis and not (self.nis_gate and nis > self.nis_gate)   # refused outliers do not count
+            counted = nis == nis and not refused   # refused outliers do not count
             nis_mean = state.nis_mean + self._nis_alpha * (nis - state.nis_mean) if counted else state.nis_mean
         nis_high = (min(state.nis_high + 1, self._nis_cycles)
                     if nis_mean > c.nis_threshold and abs(omega) < c.nis_rate_max else 0)
@@ -338,8 +339,7 @@ class Supervisor:
         gyro_spikes = (state.gyro_spikes * self._spike_decay + held_spike) if c.gyro_outliers_per_s > 0.0 else 0.0
         spiking = c.gyro_outliers_per_s > 0.0 and gyro_spikes >= c.gyro_outliers_per_s
         # tilt samples the estimator refused as outliers (NIS above its gate), in a row
-        refused = bool(self.nis_gate) and nis > self.nis_gate and meas.tilt_ok
-        tilt_refused = min(state.tilt_refused + 1, n_fault) if refused else 0
+        tilt_refused = min(state.tilt_refused + 1, n_fault) if refused and meas.tilt_ok else 0
         # the drive not following the steering: the yaw error |δ| held beyond steer_error_max
         steer_off = (self._steer_cycles and engaged_before and cycle.steering and meas.pot_ok
                      and abs(cycle.delta) > c.steer_error_max)
