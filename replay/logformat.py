@@ -29,7 +29,6 @@ import subprocess
 import zlib
 from dataclasses import dataclass
 from datetime import datetime, timezone
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +36,7 @@ from mcap.writer import IndexType
 from orjson import loads as _loads  # the same values as json (floats correctly rounded), ~6x faster
 
 from htv_ctrl.errors import ConfigError, LogFormatError
+from htv_ctrl.version import package_version
 
 #: version of this log format (see the module docstring for when it changes)
 FORMAT_VERSION = 2
@@ -453,16 +453,12 @@ def decode_messages(datas: list[bytes]) -> list[dict]:
 def software_version() -> dict[str, str]:
     """``{"htv": package version or "unknown", "git": git describe or ""}``; never fails."""
     try:
-        htv = importlib_metadata.version("htv")
-    except importlib_metadata.PackageNotFoundError:
-        htv = "unknown"
-    try:
         done = subprocess.run(["git", "describe", "--always", "--dirty", "--tags"],
                               cwd=Path(__file__).resolve().parent, capture_output=True, text=True, timeout=5)
         git = done.stdout.strip() if done.returncode == 0 else ""
     except (OSError, subprocess.SubprocessError):
         git = ""
-    return {"htv": htv, "git": git}
+    return {"htv": package_version(), "git": git}
 
 
 
