@@ -125,7 +125,8 @@ class RideArrays(Mapping[str, np.ndarray]):
 
     def frame(self, topic: str) -> "pandas.DataFrame":
         """``topic``'s array as a pandas DataFrame: the same columns and dtypes (strings
-        as Python objects), a default RangeIndex.  Needs pandas (the optional extra
+        in pandas' string dtype: ``object`` before pandas 3, ``str`` from it), a default
+        RangeIndex.  Needs pandas (the optional extra
         ``htv[pandas]``); raises ImportError saying so without it."""
         try:
             import pandas
