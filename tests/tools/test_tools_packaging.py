@@ -53,3 +53,17 @@ def test_each_package_init_lists_its_public_names(name):
     namespace: dict = {}
     exec(f"from {name} import *", namespace)
     assert sorted(set(namespace) - {"__builtins__"}) == sorted(package.__all__)
+
+
+def test_importing_a_package_imports_no_more_than_its_module_needs():
+    # the recorder's writer process imports replay.logformat alone: the package's load API
+    # (numpy, the reader) and its version (importlib.metadata) come only when asked for
+    import subprocess
+    import sys
+
+    probe = ("import sys, replay.ring, htv_ctrl.errors; import replay, htv_ctrl, htv_hw, tools; "
+             "print(sorted(m for m in ('numpy', 'replay.arrays', 'replay.logreader', 'importlib.metadata') "
+             "if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
