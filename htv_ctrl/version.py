@@ -3,7 +3,7 @@
 
 The packages give ``__version__`` through :func:`lazy_version` (PEP 562), looked up when
 first asked for: importing a package (the recorder's lean writer process imports
-``htv_ctrl.errors``) does not import :mod:`importlib.metadata` (~30 ms)."""
+``htv_ctrl.errors``) does not import :mod:`importlib.metadata` for it (~30 ms)."""
 
 from __future__ import annotations
 

@@ -56,8 +56,9 @@ def test_each_package_init_lists_its_public_names(name):
 
 
 def test_importing_a_package_imports_no_more_than_its_module_needs():
-    # the recorder's writer process imports replay.logformat alone: the package's load API
-    # (numpy, the reader) and its version (importlib.metadata) come only when asked for
+    # a module of a package and the packages themselves (the recorder's lean writer process
+    # imports replay's): replay's load API (numpy, the reader) and the version
+    # (importlib.metadata) come only when asked for
     import subprocess
     import sys
 
