@@ -6,13 +6,22 @@ encoding ``"jsonschema"``), which Foxglove decodes with no plug-in.  docs/log-fo
 describes every field; this module is the one place that defines them.
 
 Exact numbers.  JSON numbers are written from Python floats by ``repr``, which round-trips
-every finite double exactly.  NaN and ±inf are not JSON: a non-finite float is *left out*
-of its object and named in the message's ``nonfinite`` list as
-``{"field": "battery.value", "value": "NaN"}`` (values ``"NaN"``, ``"-NaN"``,
+every finite double exactly.  NaN and ±inf are not JSON: a non-finite float is written as
+``null`` — the field stays, so a generic reader (a Foxglove plot, a table) sees a gap in
+that column, not a missing one — and its kind is named in the message's ``nonfinite``
+list as ``{"field": "battery.value", "value": "NaN"}`` (values ``"NaN"``, ``"-NaN"``,
 ``"Infinity"``, ``"-Infinity"``; the sign of a NaN is kept, its payload bits are not —
 Python arithmetic only makes the default quiet NaN).  :func:`decode_message` puts them
-back, so decoding gives the float that was recorded.  Float fields are therefore not in
-a schema's ``required`` list; integers, booleans and strings are.
+back, so decoding gives the float that was recorded.  Logs written before left such a
+field out instead (the same ``nonfinite`` list); the decoder restores both.  Float fields
+are therefore not in a schema's ``required`` list; integers, booleans and strings are.
+
+Schemas accept that ``null``, and Foxglove still reads them: Foxglove's JSON Schema
+parser takes a field's type from its ``"type"`` and refuses a list of types (the whole
+channel is then dropped), so a float field is ``{"$ref": "#/definitions/number", "type":
+"number"}`` in a draft-07 schema, where a validator follows only the ``$ref`` (draft-07
+§8.3: the other keywords beside it are ignored) — ``["number", "null"]`` — and Foxglove
+reads ``"type": "number"``.
 
 Format version rule: :data:`FORMAT_VERSION` goes up whenever a field changes meaning or
 unit, or a field or channel is removed or renamed; adding an optional field or channel
@@ -50,7 +59,8 @@ PROFILE = "htv"
 INDEX_TYPES = IndexType.ALL
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "json"
-_DRAFT = "https://json-schema.org/draft/2020-12/schema"
+#: the channel schemas' dialect: draft-07, for its "$ref" that overrides the keywords beside it (module docstring)
+_DRAFT = "http://json-schema.org/draft-07/schema#"
 
 TOPIC_SAMPLE = "/htv/sample"
 TOPIC_MEASUREMENTS = "/htv/measurements"
@@ -84,8 +94,16 @@ class LogLevel(enum.IntEnum):
 
 
 # -- schema building blocks ------------------------------------------------------------
+_NUMBER_REF = "#/definitions/number"
+#: the definitions of every channel schema: what a float field's ``$ref`` names
+_DEFINITIONS = {"number": {"type": ["number", "null"],
+                           "description": "a float; null where it was NaN or ±inf, its value then in nonfinite"}}
+
+
 def _number(description: str) -> dict:
-    return {"type": "number", "description": description}
+    """A float field: a number, or null where the value was non-finite (see ``nonfinite``);
+    Foxglove reads its ``type``, a draft-07 validator its ``$ref`` (module docstring)."""
+    return {"$ref": _NUMBER_REF, "type": "number", "description": description}
 
 
 def _integer(description: str, minimum: int | None = None) -> dict:
@@ -104,7 +122,7 @@ def _string(description: str) -> dict:
 
 
 def _required(properties: dict) -> list[str]:
-    """Every property except floats (a non-finite float is left out, see ``nonfinite``)."""
+    """Every property except floats (left out where non-finite in older logs, see ``nonfinite``)."""
     return [name for name, prop in properties.items() if prop.get("type") != "number"]
 
 
@@ -117,10 +135,10 @@ _NONFINITE_VALUES = {"NaN": math.nan, "-NaN": -math.nan, "Infinity": math.inf, "
 
 _NONFINITE = {
     "type": "array",
-    "description": "present only when a float field is NaN or ±inf: that field is left out of the "
-                   "message and listed here (path with dots, e.g. battery.value)",
+    "description": "present only when a float field is NaN or ±inf: that field is null (left out in older logs) "
+                   "and its value is listed here (path with dots, e.g. battery.value)",
     "items": {"type": "object",
-              "properties": {"field": {"type": "string", "description": "dotted path of the left-out field"},
+              "properties": {"field": {"type": "string", "description": "dotted path of the non-finite field"},
                              "value": {"type": "string", "enum": list(_NONFINITE_VALUES),
                                        "description": "the non-finite value"}},
               "required": ["field", "value"], "additionalProperties": False},
@@ -131,6 +149,7 @@ def _message_schema(title: str, description: str, properties: dict, optional: tu
     """A top-level channel schema (its ``title`` is the MCAP schema name); the fields
     named ``optional`` were added after format 2 and are not required."""
     return {"$schema": _DRAFT, "title": title, "description": description, "type": "object",
+            "definitions": _DEFINITIONS,
             "properties": {**properties, "nonfinite": _NONFINITE},
             "required": [name for name in _required(properties) if name not in optional],
             "additionalProperties": False}
@@ -377,28 +396,29 @@ def _nonfinite_name(x: float) -> str:
     return "Infinity" if x > 0.0 else "-Infinity"
 
 
-def _finite_only(obj: dict, prefix: str, left_out: list) -> dict:
-    """A copy of ``obj`` without its non-finite floats, each appended to ``left_out``."""
+def _nulled(obj: dict, prefix: str, kinds: list) -> dict:
+    """A copy of ``obj`` with each non-finite float None, its kind appended to ``kinds``."""
     clean = {}
     for key, value in obj.items():
         if isinstance(value, float) and not math.isfinite(value):
-            left_out.append({"field": prefix + key, "value": _nonfinite_name(value)})
+            kinds.append({"field": prefix + key, "value": _nonfinite_name(value)})
+            clean[key] = None
         elif isinstance(value, dict):
-            clean[key] = _finite_only(value, f"{prefix}{key}.", left_out)
+            clean[key] = _nulled(value, f"{prefix}{key}.", kinds)
         else:
             clean[key] = value
     return clean
 
 
 def encode_message(message: dict) -> bytes:
-    """A message dict → the JSON bytes of an MCAP message (floats exact; non-finite
-    floats left out and listed in ``nonfinite``)."""
+    """A message dict → the JSON bytes of an MCAP message (floats exact; a non-finite
+    float written as null, its value listed in ``nonfinite``)."""
     text = _dumps(message)
     if "NaN" in text or "Infinity" in text:  # only then can a float be non-finite
-        left_out: list = []
-        clean = _finite_only(message, "", left_out)
-        if left_out:
-            clean["nonfinite"] = left_out
+        kinds: list = []
+        clean = _nulled(message, "", kinds)
+        if kinds:
+            clean["nonfinite"] = kinds
             text = _dumps(clean)
     return text.encode("utf-8")
 
@@ -415,13 +435,14 @@ def decode_message(data: bytes) -> dict:
 
 def _checked(message) -> dict:
     """A parsed message as the dict that was encoded: an object, its non-finite floats
-    (listed in ``nonfinite``) restored; LogFormatError otherwise."""
+    (listed in ``nonfinite``; null, or left out in older logs) restored; LogFormatError
+    otherwise, also for a null that ``nonfinite`` does not explain."""
     if not isinstance(message, dict):
         raise LogFormatError(f"message is a JSON {type(message).__name__}, not an object")
-    left_out = message.pop("nonfinite", None)
-    if left_out:
+    kinds = message.pop("nonfinite", None)
+    if kinds:
         try:
-            for entry in left_out:
+            for entry in kinds:
                 *parents, name = entry["field"].split(".")
                 target = message
                 for parent in parents:
@@ -429,22 +450,37 @@ def _checked(message) -> dict:
                 target[name] = _NONFINITE_VALUES[entry["value"]]
         except (KeyError, TypeError, AttributeError) as err:
             raise LogFormatError(f"message has a malformed nonfinite entry: {err!r}") from None
+    unexplained = _null_field(message, "")
+    if unexplained is not None:
+        raise LogFormatError(f"message has field {unexplained} null without its value in nonfinite")
     return message
+
+
+def _null_field(obj: dict, prefix: str) -> str | None:
+    """The dotted path of the first None in ``obj`` (nested objects too), or None."""
+    for key, value in obj.items():
+        if value is None:
+            return prefix + key
+        if type(value) is dict:
+            inner = _null_field(value, f"{prefix}{key}.")
+            if inner is not None:
+                return inner
+    return None
 
 
 def decode_messages(datas: list[bytes]) -> list[dict]:
     """:func:`decode_message` of each of ``datas``, at once: one JSON parse per message,
     and the check and restoring of :func:`decode_message` only for those that need it
-    (non-finite floats to restore, or not an object) — a quarter less time on a long
-    log's channels.
+    (non-finite floats to restore, a null, or not an object) — a quarter less time on a
+    long log's channels.
     Raises :class:`~htv_ctrl.errors.LogFormatError` as :func:`decode_message` does, for
     the first message at fault."""
     try:
         messages = list(map(_loads, datas))
     except (ValueError, UnicodeDecodeError):
         return [decode_message(data) for data in datas]   # raises for the first bad one
-    for k, message in enumerate(messages):
-        if type(message) is not dict or "nonfinite" in message:
+    for k, (message, data) in enumerate(zip(messages, datas)):
+        if type(message) is not dict or "nonfinite" in message or b"null" in data:
             messages[k] = _checked(message)
     return messages
 

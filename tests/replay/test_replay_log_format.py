@@ -29,10 +29,10 @@ def _numeric_properties(schema, path=""):
 
 
 @pytest.mark.parametrize("spec", lf.CHANNELS, ids=lambda s: s.topic)
-def test_every_schema_is_valid_draft_2020_12_and_names_itself(spec):
-    jsonschema.Draft202012Validator.check_schema(spec.schema)
+def test_every_schema_is_valid_in_its_dialect_and_names_itself(spec):
+    jsonschema.validators.validator_for(spec.schema).check_schema(spec.schema)
     if spec.topic != lf.TOPIC_EVENTS:  # foxglove.Log is Foxglove's, as published: without "$schema"
-        assert spec.schema["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+        assert spec.schema["$schema"] == "http://json-schema.org/draft-07/schema#"
     assert json.loads(spec.schema_bytes()) == spec.schema
     assert spec.topic.startswith("/htv/")
 
@@ -92,13 +92,53 @@ def test_encode_decode_is_bit_exact_for_every_float(a, b, c):
     assert back["inner"]["flags"] == 3 and back["name"] == "NaN Infinity text"
 
 
-def test_non_finite_values_are_left_out_and_listed_so_the_json_is_standard():
+def test_non_finite_values_are_null_and_listed_so_the_json_is_standard():
     data = lf.encode_message({"theta": math.nan, "m": {"value": -math.inf, "flags": 8}, "ok": 1.5})
     text = data.decode()
     json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
     raw = json.loads(text)
-    assert "theta" not in raw and "value" not in raw["m"] and raw["ok"] == 1.5
+    assert raw["theta"] is None and raw["m"] == {"value": None, "flags": 8} and raw["ok"] == 1.5
     assert raw["nonfinite"] == [{"field": "theta", "value": "NaN"}, {"field": "m.value", "value": "-Infinity"}]
+
+
+@given(kind=st.sampled_from([math.nan, -math.nan, math.inf, -math.inf]), finite=st.floats(allow_nan=False,
+                                                                                          allow_infinity=False))
+def test_a_non_finite_field_stays_as_null_and_decodes_to_its_exact_kind(kind, finite):
+    message = {"nis": kind, "theta": finite, "gyro": {"value": kind, "flags": 8}}
+    raw = json.loads(lf.encode_message(message))
+    assert list(raw) == ["nis", "theta", "gyro", "nonfinite"] and raw["nis"] is None
+    assert raw["gyro"]["value"] is None
+    for back in (lf.decode_message(lf.encode_message(message)), lf.decode_messages([lf.encode_message(message)])[0]):
+        assert _bits(back["nis"]) == _bits(kind) == _bits(back["gyro"]["value"])
+        assert _bits(back["theta"]) == _bits(finite)
+
+
+def test_a_left_out_non_finite_field_of_an_older_log_is_restored():
+    older = b'{"theta":0.25,"m":{"flags":8},"nonfinite":[{"field":"nis","value":"-NaN"},' \
+            b'{"field":"m.value","value":"Infinity"}]}'
+    for back in (lf.decode_message(older), lf.decode_messages([older])[0]):
+        assert back["theta"] == 0.25 and back["m"]["value"] == math.inf
+        assert _bits(back["nis"]) == _bits(-math.nan)
+
+
+@pytest.mark.parametrize("data", [b'{"nis":null}', b'{"m":{"value":null}}',
+                                  b'{"a":null,"b":null,"nonfinite":[{"field":"a","value":"NaN"}]}'])
+def test_a_null_that_nonfinite_does_not_explain_is_refused(data):
+    for decode in (lf.decode_message, lambda d: lf.decode_messages([d])):
+        with pytest.raises(LogFormatError, match="null without its value in nonfinite"):
+            decode(data)
+
+
+@pytest.mark.parametrize("value", [1.5, None])
+def test_a_float_field_takes_a_number_or_null_where_foxglove_reads_number(value):
+    schema = lf.CHANNEL_BY_TOPIC[lf.TOPIC_MEASUREMENTS].schema
+    validator = jsonschema.validators.validator_for(schema)(schema)
+    reading = {"value": value, "flags": 0}
+    validator.validate({"gyro": reading, "tilt": reading, "pot": reading, "battery": reading})
+    with pytest.raises(jsonschema.ValidationError):
+        validator.validate({"gyro": {"value": "NaN", "flags": 0}, "tilt": reading, "pot": reading,
+                            "battery": reading})
+    assert schema["properties"]["gyro"]["properties"]["value"]["type"] == "number"
 
 
 def test_finite_messages_carry_no_nonfinite_list():
