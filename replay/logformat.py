@@ -1,8 +1,8 @@
 """The ride-log format: topics, one JSON Schema per channel, metadata records, encoding.
 
 A ride log is an MCAP file (profile ``"htv"``) whose channels carry JSON messages
-(MCAP message encoding ``"json"``) described by JSON Schemas (draft 2020-12, MCAP schema
-encoding ``"jsonschema"``), which Foxglove decodes with no plug-in.  docs/log-format.md
+(MCAP message encoding ``"json"``) described by JSON Schemas (draft-07, see below; MCAP
+schema encoding ``"jsonschema"``), which Foxglove decodes with no plug-in.  docs/log-format.md
 describes every field; this module is the one place that defines them.
 
 Exact numbers.  JSON numbers are written from Python floats by ``repr``, which round-trips
@@ -436,7 +436,7 @@ def decode_message(data: bytes) -> dict:
 def _checked(message) -> dict:
     """A parsed message as the dict that was encoded: an object, its non-finite floats
     (listed in ``nonfinite``; null, or left out in older logs) restored; LogFormatError
-    otherwise, also for a null that ``nonfinite`` does not explain."""
+    otherwise."""
     if not isinstance(message, dict):
         raise LogFormatError(f"message is a JSON {type(message).__name__}, not an object")
     kinds = message.pop("nonfinite", None)
@@ -450,37 +450,22 @@ def _checked(message) -> dict:
                 target[name] = _NONFINITE_VALUES[entry["value"]]
         except (KeyError, TypeError, AttributeError) as err:
             raise LogFormatError(f"message has a malformed nonfinite entry: {err!r}") from None
-    unexplained = _null_field(message, "")
-    if unexplained is not None:
-        raise LogFormatError(f"message has field {unexplained} null without its value in nonfinite")
     return message
-
-
-def _null_field(obj: dict, prefix: str) -> str | None:
-    """The dotted path of the first None in ``obj`` (nested objects too), or None."""
-    for key, value in obj.items():
-        if value is None:
-            return prefix + key
-        if type(value) is dict:
-            inner = _null_field(value, f"{prefix}{key}.")
-            if inner is not None:
-                return inner
-    return None
 
 
 def decode_messages(datas: list[bytes]) -> list[dict]:
     """:func:`decode_message` of each of ``datas``, at once: one JSON parse per message,
     and the check and restoring of :func:`decode_message` only for those that need it
-    (non-finite floats to restore, a null, or not an object) — a quarter less time on a
-    long log's channels.
+    (non-finite floats to restore, or not an object) — a quarter less time on a long
+    log's channels.
     Raises :class:`~htv_ctrl.errors.LogFormatError` as :func:`decode_message` does, for
     the first message at fault."""
     try:
         messages = list(map(_loads, datas))
     except (ValueError, UnicodeDecodeError):
         return [decode_message(data) for data in datas]   # raises for the first bad one
-    for k, (message, data) in enumerate(zip(messages, datas)):
-        if type(message) is not dict or "nonfinite" in message or b"null" in data:
+    for k, message in enumerate(messages):
+        if type(message) is not dict or "nonfinite" in message:
             messages[k] = _checked(message)
     return messages
 

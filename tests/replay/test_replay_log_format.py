@@ -121,14 +121,6 @@ def test_a_left_out_non_finite_field_of_an_older_log_is_restored():
         assert _bits(back["nis"]) == _bits(-math.nan)
 
 
-@pytest.mark.parametrize("data", [b'{"nis":null}', b'{"m":{"value":null}}',
-                                  b'{"a":null,"b":null,"nonfinite":[{"field":"a","value":"NaN"}]}'])
-def test_a_null_that_nonfinite_does_not_explain_is_refused(data):
-    for decode in (lf.decode_message, lambda d: lf.decode_messages([d])):
-        with pytest.raises(LogFormatError, match="null without its value in nonfinite"):
-            decode(data)
-
-
 @pytest.mark.parametrize("value", [1.5, None])
 def test_a_float_field_takes_a_number_or_null_where_foxglove_reads_number(value):
     schema = lf.CHANNEL_BY_TOPIC[lf.TOPIC_MEASUREMENTS].schema

@@ -191,7 +191,8 @@ def test_every_message_validates_against_its_channel_schema(recorded):
         for schema, channel, message in reader.iter_messages():
             assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
             if channel.topic not in validators:
-                validators[channel.topic] = jsonschema.Draft202012Validator(json.loads(schema.data))
+                data = json.loads(schema.data)
+                validators[channel.topic] = jsonschema.validators.validator_for(data)(data)
             validators[channel.topic].validate(json.loads(message.data))
             counted += 1
     assert set(validators) == set(lf.REQUIRED_TOPICS)

@@ -32,7 +32,7 @@ def test_the_log_validates_against_its_schemas_and_matches_the_ride(ride_log):
     path, summary = ride_log
     log = RideLog.open(path)
     assert log.indexed and log.truncated_at is None
-    validators = {spec.topic: jsonschema.Draft202012Validator(json.loads(spec.schema_bytes()))
+    validators = {spec.topic: jsonschema.validators.validator_for(spec.schema)(spec.schema)
                   for spec in logformat.CHANNELS}
     for topic in logformat.REQUIRED_TOPICS:
         for _, message in log.messages(topic):
@@ -41,13 +41,40 @@ def test_the_log_validates_against_its_schemas_and_matches_the_ride(ride_log):
     assert summary["log"]["drops"] == 0 and summary["log"]["errors"] == 0
 
 
+def test_a_first_order_filter_ride_keeps_nis_as_null_in_every_estimate_and_replays_exactly(tmp_path):
+    # the first-order filters have no innovation: nis is NaN on every cycle
+    path = tmp_path / "lpf.mcap"
+    proc = htv("ride", "--duration", "3", "--fast", "--seed", "1", "--rider", "60", "--filter", "lpf",
+               "--out", str(path), "--stop-time", "0")
+    assert proc.returncode == 3, proc.stderr
+    log = RideLog.open(path)
+    estimates = 0
+    for topic in logformat.REQUIRED_TOPICS:
+        schema = json.loads(log.channels[topic].schema_data)     # the log's own schema, as a generic reader takes it
+        validator = jsonschema.validators.validator_for(schema)(schema)
+        for _, message in log.raw_messages((topic,)):
+            raw = json.loads(message.data)
+            validator.validate(raw)
+            if topic == logformat.TOPIC_ESTIMATE:
+                assert "nis" in raw and raw["nis"] is None
+                assert {"field": "nis", "value": "NaN"} in raw["nonfinite"]
+                estimates += 1
+    assert estimates == log.counts[logformat.TOPIC_SAMPLE] > 500
+    assert all(math.isnan(m["nis"]) for _, m in log.messages(logformat.TOPIC_ESTIMATE))
+    check = htv("replay", str(path), "--check", "--json")
+    assert check.returncode == 0, check.stdout + check.stderr
+    report = json.loads(check.stdout)
+    assert report["exact"] and report["mismatches"] == 0 and report["cycles"] == estimates
+
+
 def test_a_simulated_ride_log_carries_the_truth_and_still_replays_exactly(tmp_path):
     path = tmp_path / "pushed.mcap"
     proc = htv("ride", "--duration", "10", "--fast", "--fault", "frames:drop=0.02@0", "--fault",
                "chassis:push=800@6", "--out", str(path), "--json")
     assert proc.returncode == 4, proc.stderr          # the push topples it: fallen
     log = RideLog.open(path)
-    validator = jsonschema.Draft202012Validator(logformat.CHANNEL_BY_TOPIC[logformat.TOPIC_TRUTH].schema)
+    schema = logformat.CHANNEL_BY_TOPIC[logformat.TOPIC_TRUTH].schema
+    validator = jsonschema.validators.validator_for(schema)(schema)
     truth = list(log.messages(logformat.TOPIC_TRUTH))
     for t_ns, message in truth:
         validator.validate(json.loads(logformat.encode_message(message)))
