@@ -17,8 +17,8 @@ field out instead (the same ``nonfinite`` list); the decoder restores both.  Flo
 are therefore not in a schema's ``required`` list; integers, booleans and strings are.
 
 Schemas accept that ``null``, and Foxglove still reads them: Foxglove's JSON Schema
-parser takes a field's type from its ``"type"`` and refuses a list of types (the whole
-channel is then dropped), so a float field is ``{"$ref": "#/definitions/number", "type":
+parser (``parseJsonSchema`` of foxglove/studio's mcap-support) takes a field's type from
+its ``"type"`` and throws for a list of types (the channel would not decode), so a float field is ``{"$ref": "#/definitions/number", "type":
 "number"}`` in a draft-07 schema, where a validator follows only the ``$ref`` (draft-07
 §8.3: the other keywords beside it are ignored) — ``["number", "null"]`` — and Foxglove
 reads ``"type": "number"``.
