@@ -4,7 +4,9 @@ Runs the controller against a backend for --duration seconds, optionally recordi
 ride to an MCAP log (--out), shows a status line while riding (on a terminal, or with
 --status), and prints a summary of the ride (or one JSON object with --json).
 Backends: sim (in-process simulated vehicle), serial:URL (any pyserial URL or device
-path), can:INTERFACE:CHANNEL (any python-can interface).  When the ride time is over, or on
+path), can:INTERFACE:CHANNEL (any python-can interface), can:player:FILE (a recorded
+.blf/.asc/.log file played as the bus; --can-log FILE.blf|.asc|.log records every frame of a CAN
+ride in one).  When the ride time is over, or on
 Ctrl-C or SIGTERM, the ride ends with a controlled stop (the supervisor brings the vehicle to
 rest upright, then disarms; at most --stop-time seconds, then the motors are cut; a second
 Ctrl-C cuts at once), then the log is closed.  The exit status says how the ride ended
@@ -54,7 +56,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.epilog = EXIT_STATUS_HELP
     p.formatter_class = argparse.RawDescriptionHelpFormatter
     p.add_argument("--backend", default="sim", metavar="SPEC",
-                   help="sim (default), serial:URL or can:INTERFACE:CHANNEL")
+                   help="sim (default), serial:URL, can:INTERFACE:CHANNEL or can:player:FILE.blf|.asc|.log "
+                        "(a recorded bus, played as fast as the host reads it)")
     p.add_argument("--duration", type=number(0.0, 86400.0, lo_exclusive=True, unit="s"), default=60.0, metavar="S",
                    help="ride length in seconds (default 60)")
     p.add_argument("--first-sample-timeout", type=number(0.0, 3600.0, lo_exclusive=True, unit="s"), default=5.0,
@@ -64,7 +67,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sim: simulated time as fast as possible (default: real time)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--out", metavar="RIDE.mcap", help="record the ride to this MCAP log")
-    p.add_argument("--force", action="store_true", help="overwrite an existing --out file")
+    p.add_argument("--can-log", metavar="FILE.blf|.asc|.log",
+                   help="CAN backends: log every frame received and sent, in the format of the suffix (Vector BLF, "
+                        "Vector ASC, candump log)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing --out or --can-log file")
     p.add_argument("--stop-time", type=number(0.0, 600.0, unit="s"), default=DEFAULT_STOP_TIMEOUT_S, metavar="S",
                    help="longest controlled stop at the end of the ride, in seconds of samples, before the motors "
                         f"are cut (default {DEFAULT_STOP_TIMEOUT_S:g})")
@@ -115,7 +121,19 @@ def open_backend(args: argparse.Namespace, rate_hz: float):
     refuse_vehicle_options(args, args.backend)
     if args.fast:
         raise ConfigError("--fast applies to the sim backend only")
-    return open_hal(args.backend, rate_hz=rate_hz)
+    return open_hal(args.backend, rate_hz=rate_hz, **({"can_log": args.can_log} if args.can_log else {}))
+
+
+def check_can_options(args: argparse.Namespace) -> str | None:
+    """Refuse --can-log off the CAN backend or with a suffix no writer has; the
+    can:player: recording (an input of the ride), or None."""
+    if args.can_log is not None:
+        if not args.backend.startswith("can:"):
+            raise ConfigError(f"--can-log applies to the CAN backends (can:...) only, not {args.backend}")
+        from htv_hw.transport.can_log import check_can_file   # python-can only for a CAN ride
+
+        check_can_file(args.can_log, "--can-log")
+    return args.backend.removeprefix("can:player:") if args.backend.startswith("can:player:") else None
 
 
 def print_summary(summary: dict) -> None:
@@ -131,6 +149,10 @@ def print_summary(summary: dict) -> None:
     if "log" in summary:
         log = summary["log"]
         print(f"log: {log['path']}, {log['messages']} messages, {log['drops']} dropped, {log['errors']} write errors")
+    if "can_log" in summary:
+        can_log = summary["can_log"]
+        print(f"can log: {can_log['path']}, {can_log['frames']} frames, {can_log['drops']} dropped"
+              + (f", write error: {can_log['error']}" if can_log["error"] else ""))
     if "excitation" in summary:
         e = summary["excitation"]
         print(f"excitation: {e['pitch_torque_rms']:g} N*m rms pitch, {e['yaw_torque_rms']:g} N*m rms yaw, "
@@ -159,8 +181,10 @@ def _status_writer(text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    check_outputs([Output("--out", args.out)],
-                  [("the --config file", args.config), ("the --rider file", rider_file(args))], args.force)
+    recording = check_can_options(args)
+    check_outputs([Output("--out", args.out), Output("--can-log", args.can_log)],
+                  [("the --config file", args.config), ("the --rider file", rider_file(args)),
+                   ("the can:player recording", recording)], args.force)
     config = controller_config(args)
     excite = excitation(args)
     pipeline = ride_pipeline(config, excite)
@@ -194,6 +218,8 @@ def run(args: argparse.Namespace) -> int:
     if recorder is not None:
         summary["log"] = {"path": args.out, "drops": recorder.drops, "errors": recorder.errors,
                           "messages": recorder.messages_written}
+    if getattr(hal, "frame_log", None) is not None:
+        summary["can_log"] = hal.frame_log.summary()
     if args.json:
         print(json.dumps(summary))
     else:

@@ -3,8 +3,10 @@
 
 The host opens ``can:INTERFACE:CHANNEL`` through :func:`open_can` (named in
 :data:`htv_hw.hal.BACKENDS`), e.g. ``can:socketcan:can0``, ``can:slcan:/dev/ttyACM0``,
-``can:pcan:PCAN_USBBUS1`` or, in-process, ``can:virtual:htv``.  The frames are those of
-``htv.dbc`` (see :mod:`htv_hw.transport.can_codec`).
+``can:pcan:PCAN_USBBUS1`` or, in-process, ``can:virtual:htv``; ``can:player:FILE``
+plays a recorded ``.blf``/``.asc``/``.log`` file as the bus (:class:`CanPlayerHal`).
+The frames are those of ``htv.dbc`` (see :mod:`htv_hw.transport.can_codec`); with
+``can_log`` every frame received and sent is logged (:mod:`htv_hw.transport.can_log`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from htv_hw.emulator import DeviceLink
 from htv_hw.hal import Hal, LinkStats, PwmCommand, Sample
 from htv_hw.transport.can_codec import (SAMPLE_IDS, CanFrameError, CanSampleAssembler,
                                         bus_load, decode_host_message, encode, one_line)
+from htv_hw.transport.can_log import FrameLog, PlayerBus
 from htv_hw.transport.messages import ArmRequest, Heartbeat, HostMessage
 
 _SEQ_MASK = 0xFFFF
@@ -42,11 +45,14 @@ class CanHal(Hal):
     of hanging (by then the microcontroller's command watchdog has long stopped the
     motors).  Not much shorter: pyserial (under python-can's slcan) reports a write
     timeout whenever the write *took* longer than this, even if it completed, and on a
-    loaded machine a thread can stall that long.
+    loaded machine a thread can stall that long.  ``frame_log``: a
+    :class:`~htv_hw.transport.can_log.FrameLog` given every frame received and sent
+    (each stamped with the wall clock when the host read or sent it, sent ones marked
+    Tx); the HAL closes it.
     """
 
     def __init__(self, bus: can.BusABC, name: str, rate_hz: float, bitrate: int,
-                 send_timeout_s: float = 0.5) -> None:
+                 send_timeout_s: float = 0.5, frame_log: FrameLog | None = None) -> None:
         super().__init__(rate_hz)
         self.bus = bus
         self.name = name
@@ -56,6 +62,7 @@ class CanHal(Hal):
         self._send_timeout_s = float(send_timeout_s)
         self._arm_seq = 0
         self._heartbeat_seq = 0
+        self.frame_log = frame_log
 
     def _read(self, timeout_s: float) -> Sample:
         deadline = time.monotonic() + timeout_s
@@ -71,6 +78,9 @@ class CanHal(Hal):
             if frame is None:
                 continue
             frames_seen += 1
+            if self.frame_log is not None:    # stamped when the host got it (FrameLog)
+                frame.timestamp = time.time()
+                self.frame_log.record(frame)
             sample = self._assembler.feed(frame)
             if sample is not None:
                 return sample
@@ -81,12 +91,17 @@ class CanHal(Hal):
                              "since open)")
 
     def _send(self, message: HostMessage) -> None:
+        log = self.frame_log
         for frame in encode(message):
+            if log is not None:
+                frame.timestamp, frame.is_rx = time.time(), False
             try:
                 self.bus.send(frame, timeout=self._send_timeout_s)
             except (can.CanError, OSError) as err:
                 raise TransportError(f"CAN bus {self.name}: cannot send: "
                                      f"{one_line(err)}") from None
+            if log is not None:
+                log.record(frame)
 
     def _write(self, cmd: PwmCommand) -> None:
         self._send(cmd)
@@ -107,11 +122,42 @@ class CanHal(Hal):
         except (can.CanError, OSError) as err:
             raise TransportError(f"CAN bus {self.name}: cannot shut down: "
                                  f"{one_line(err)}") from None
+        finally:
+            if self.frame_log is not None:
+                self.frame_log.close()
+
+
+class CanPlayerHal(CanHal):
+    """The host's end of a recorded bus (``can:player:FILE``, a
+    :class:`~htv_hw.transport.can_log.PlayerBus`): the frames come as fast as the host
+    reads them, and :meth:`clock_ns` keeps the recording's time, so the host decides as
+    it did live — each sample's lateness (:class:`replay.ride.Lateness`) comes from the
+    recorded arrival of its frames, not from how fast this machine plays them.
+
+    The clock is the recorded timestamp of the last frame read plus the host's own time
+    since it was read (so the loop's latency is this host's, measured), and never goes
+    backwards."""
+
+    def __init__(self, bus: PlayerBus, *args, **kwargs) -> None:
+        super().__init__(bus, *args, **kwargs)
+        self._played = math.nan         # bus.last_timestamp when last read [s]
+        self._played_at_ns = 0          # perf_counter_ns() when it was first seen
+        self._clock_ns = 0
+
+    def clock_ns(self) -> int:
+        """Recorded time [ns] (class docstring)."""
+        now = time.perf_counter_ns()
+        stamp = self.bus.last_timestamp
+        if stamp != self._played:
+            self._played, self._played_at_ns = stamp, now
+        if not math.isnan(stamp):
+            self._clock_ns = max(self._clock_ns, round(stamp * 1e9) + now - self._played_at_ns)
+        return self._clock_ns
 
 
 def open_can(rest: str, *, rate_hz: float = 200.0, bitrate: int = 500_000,
              receive_own_messages: bool = False, send_timeout_s: float = 0.5,
-             **bus_options) -> CanHal:
+             can_log: str | None = None, **bus_options) -> CanHal:
     """Open ``"INTERFACE:CHANNEL"`` (the part of ``can:INTERFACE:CHANNEL`` after
     ``can:``) as a :class:`CanHal`.
 
@@ -119,9 +165,11 @@ def open_can(rest: str, *, rate_hz: float = 200.0, bitrate: int = 500_000,
     colons or ``@`` (``slcan:/dev/ttyACM0@115200``).  ``rate_hz`` declared sample rate
     [Hz]; ``bitrate`` bus bit rate [bit/s] (default 500 kbit/s; use 1 Mbit/s at 1 kHz,
     see "Bus load" in docs/protocol.md); ``send_timeout_s`` see :class:`CanHal`;
-    ``receive_own_messages`` as in python-can; further keyword options go to
-    ``can.Bus`` unchanged
+    ``receive_own_messages`` as in python-can; ``can_log`` a ``.blf``/``.asc``/``.log``
+    path to log every frame to (:class:`~htv_hw.transport.can_log.FrameLog`); further
+    keyword options go to ``can.Bus`` unchanged
     (e.g. ``sleep_after_open=0`` for slcan adapters that do not reset on open).
+    ``player:FILE`` opens a :class:`CanPlayerHal` on the recording FILE.
 
     Raises :class:`~htv_ctrl.errors.ConfigError` for a malformed spec, an interface
     python-can does not know, or a rate the bus cannot carry;
@@ -131,9 +179,10 @@ def open_can(rest: str, *, rate_hz: float = 200.0, bitrate: int = 500_000,
     if not interface or not channel:
         raise ConfigError(f"CAN backend 'can:{rest}' must be can:INTERFACE:CHANNEL "
                           "(e.g. can:socketcan:can0, can:slcan:/dev/ttyACM0)")
-    if interface not in can.VALID_INTERFACES:
+    if interface != "player" and interface not in can.VALID_INTERFACES:
         raise ConfigError(f"unknown CAN interface {interface!r} in 'can:{rest}': "
-                          f"python-can knows {', '.join(sorted(can.VALID_INTERFACES))}")
+                          f"python-can knows {', '.join(sorted(can.VALID_INTERFACES))} "
+                          "(and htv plays a recording with can:player:FILE)")
     if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
         raise ConfigError(f"CAN rate_hz must be a finite number > 0, got {rate_hz!r}")
     if not (isinstance(bitrate, int) and bitrate > 0):
@@ -146,15 +195,27 @@ def open_can(rest: str, *, rate_hz: float = 200.0, bitrate: int = 500_000,
         raise ConfigError(f"{rate_hz:g} Hz needs {100 * load:.0f} % of a {bitrate} bit/s "
                           "CAN bus (worst case): raise the bitrate or lower the rate")
     name = f"{interface}:{channel}"
+    if interface == "player":
+        if bus_options or receive_own_messages:
+            raise ConfigError(f"can:{rest}: a recording takes no bus options, got "
+                              f"{', '.join(sorted(bus_options)) or 'receive_own_messages'}")
+        bus = PlayerBus(channel, can_filters=_SAMPLE_FILTERS)
+    else:
+        try:
+            bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate,
+                          receive_own_messages=receive_own_messages,
+                          can_filters=_SAMPLE_FILTERS, **bus_options)
+        except (ValueError, TypeError) as err:
+            raise ConfigError(f"cannot open CAN bus {name}: {one_line(err)}") from None
+        except (can.CanError, OSError, ImportError) as err:
+            raise TransportError(f"cannot open CAN bus {name}: {one_line(err)}") from None
     try:
-        bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate,
-                      receive_own_messages=receive_own_messages,
-                      can_filters=_SAMPLE_FILTERS, **bus_options)
-    except (ValueError, TypeError) as err:
-        raise ConfigError(f"cannot open CAN bus {name}: {one_line(err)}") from None
-    except (can.CanError, OSError, ImportError) as err:
-        raise TransportError(f"cannot open CAN bus {name}: {one_line(err)}") from None
-    return CanHal(bus, name, rate_hz, bitrate, send_timeout_s)
+        frame_log = FrameLog(can_log) if can_log is not None else None
+    except ConfigError:
+        bus.shutdown()
+        raise
+    hal_class = CanPlayerHal if interface == "player" else CanHal
+    return hal_class(bus, name, rate_hz, bitrate, send_timeout_s, frame_log)
 
 
 class CanDeviceLink(DeviceLink):
