@@ -147,11 +147,16 @@ def test_every_frame_decodes_with_cantools_to_the_message_fields():
     adc, time_ = encode(s)
     assert DATABASE.decode_message(adc.arbitration_id, adc.data) == {
         "Seq": 9, "Gyro": 2048, "Tilt": 2000, "Pot": 1000, "Battery": 0}
-    assert DATABASE.decode_message(time_.arbitration_id, time_.data) == {
+    assert DATABASE.decode_message(time_.arbitration_id, time_.data, decode_choices=False) == {
         "Seq": 9, "TimestampUs": 123_456, "Status": 0x10, "BatteryAbsent": 1, "Fallback": 0,
         "FallbackDone": 0}
     (arm,) = encode(ArmRequest(3, True))
-    assert DATABASE.decode_message(ARM_ID, arm.data) == {"Seq": 3, "Armed": 1}
+    assert DATABASE.decode_message(ARM_ID, arm.data, decode_choices=False) == {"Seq": 3, "Armed": 1}
+    # what a CAN tool shows: the value tables' names
+    named = DATABASE.decode_message(time_.arbitration_id, time_.data)
+    assert (str(named["Status"]), str(named["BatteryAbsent"]), str(named["Fallback"])) == \
+        ("BRAKE", "absent", "host")
+    assert str(DATABASE.decode_message(ARM_ID, arm.data)["Armed"]) == "armed"
 
 
 # -- what does not fit raises, nothing is clamped -------------------------------------
