@@ -132,27 +132,29 @@ class CanPlayerHal(CanHal):
     :class:`~htv_hw.transport.can_log.PlayerBus`): the frames come as fast as the host
     reads them, and :meth:`clock_ns` keeps the recording's time, so the host decides as
     it did live — each sample's lateness (:class:`replay.ride.Lateness`) comes from the
-    recorded arrival of its frames, not from how fast this machine plays them.
+    recorded arrival of its frames, not from how fast (or how unevenly) this machine
+    plays them.
 
-    The clock is the recorded timestamp of the last frame read plus the host's own time
-    since it was read (so the loop's latency is this host's, measured), and never goes
-    backwards."""
+    The first reading after a frame was read is that frame's recorded timestamp; later
+    readings add the host's own time since that first one, so the loop's latency (the
+    write against the arrival) is this host's, measured.  The arrivals follow the
+    recording; a write may read later than the next frame's recorded arrival (a host
+    slower than the live one), which no one compares."""
 
     def __init__(self, bus: PlayerBus, *args, **kwargs) -> None:
         super().__init__(bus, *args, **kwargs)
-        self._played = math.nan         # bus.last_timestamp when last read [s]
-        self._played_at_ns = 0          # perf_counter_ns() when it was first seen
-        self._clock_ns = 0
+        self._frame = 0                 # bus.frames_played at the last reading
+        self._first_read_ns = 0         # perf_counter_ns() at the first reading since then
 
     def clock_ns(self) -> int:
-        """Recorded time [ns] (class docstring)."""
+        """Recorded time [ns] (class docstring); 0 before any frame was read."""
         now = time.perf_counter_ns()
-        stamp = self.bus.last_timestamp
-        if stamp != self._played:
-            self._played, self._played_at_ns = stamp, now
-        if not math.isnan(stamp):
-            self._clock_ns = max(self._clock_ns, round(stamp * 1e9) + now - self._played_at_ns)
-        return self._clock_ns
+        bus = self.bus
+        if bus.frames_played == 0:
+            return 0
+        if bus.frames_played != self._frame:
+            self._frame, self._first_read_ns = bus.frames_played, now
+        return round(bus.last_timestamp * 1e9) + now - self._first_read_ns
 
 
 def open_can(rest: str, *, rate_hz: float = 200.0, bitrate: int = 500_000,

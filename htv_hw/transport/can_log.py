@@ -110,31 +110,44 @@ class PlayerBus(can.BusABC):
     Every frame of the file is offered in its order, whatever its recorded direction; the
     host's acceptance filters keep the sample frames, as on the live bus.  The frames
     come as fast as the host reads them; :attr:`last_timestamp` [s] is the recorded
-    timestamp of the last frame handed over, for a HAL that keeps the recording's clock
+    timestamp of the last frame handed over and :attr:`frames_played` counts them, for
+    a HAL that keeps the recording's clock
     (:class:`~htv_hw.transport.can_hal.CanPlayerHal`).  At the end of the file the bus
-    is quiet, like a bus whose device has stopped."""
+    is quiet, like a bus whose device has stopped.  A file that is not a recording of
+    its suffix's format, or holds no frame, is refused when the bus opens
+    (ConfigError); one damaged further on fails the read there (``can.CanError``)."""
 
     def __init__(self, channel: str, can_filters=None, **kwargs) -> None:
         check_can_file(channel, "can:player:")
         try:
             self._reader = can.LogReader(channel)
-        except (OSError, ValueError) as err:
-            raise ConfigError(f"can:player:{channel}: cannot read it: {one_line(err)}") from None
-        self._frames = iter(self._reader)
+            self._frames = iter(self._reader)
+            self._next = next(self._frames, None)
+        except Exception as err:  # python-can's readers raise what their parsers raise
+            raise ConfigError(f"can:player:{channel}: cannot read it as a recording: "
+                              f"{one_line(err)}") from None
+        if self._next is None:
+            self._reader.stop()
+            raise ConfigError(f"can:player:{channel}: the recording holds no frame")
         self.channel_info = f"player {channel}"
         self.last_timestamp = math.nan
+        self.frames_played = 0
         super().__init__(channel, can_filters=can_filters, **kwargs)
 
     def _recv_internal(self, timeout: float | None):
-        try:
-            frame = next(self._frames, None)
-        except Exception as err:  # any reader's parse error: the file is damaged here
-            raise can.CanError(f"cannot read the recording: {one_line(err)}") from None
+        frame = self._next
+        if frame is not None:
+            try:
+                self._next = next(self._frames, None)
+            except Exception as err:  # as in __init__: the file is damaged here
+                self._next = None
+                raise can.CanError(f"cannot read the recording: {one_line(err)}") from None
         if frame is None:
             if timeout:
                 time.sleep(timeout)
             return None, False
         self.last_timestamp = frame.timestamp
+        self.frames_played += 1
         return frame, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

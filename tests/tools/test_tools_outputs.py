@@ -36,6 +36,10 @@ CASES = [
     ("recover-onto-itself", ("log", "recover", "{log}", "{log}", "--force"), "log"),
     ("recover-onto-a-hard-link", ("log", "recover", "{log}", "{hard}", "--force"), "log"),
     ("bench-replay-out-is-the-log", ("bench", "replay", "--log", "{log}", "--out", "{log}"), "log"),
+    ("ride-can-log-is-its-recording", ("ride", "--backend", "can:player:{canrec}", "--can-log", "{canrec}",
+                                       "--force", "--duration", "1"), "canrec"),
+    ("ride-can-log-is-its-recording-via-symlink", ("ride", "--backend", "can:player:{canrec}", "--can-log",
+                                                   "{canlink}", "--force", "--duration", "1"), "canrec"),
 ]
 
 
@@ -48,9 +52,13 @@ def runs(tmp_path_factory):
     (tmp / "config.toml").write_text("[pitch]\nomega_n = 6.0\n")
     os.symlink(tmp / "ride.mcap", tmp / "link.mcap")
     os.link(tmp / "ride.mcap", tmp / "hard.mcap")
+    (tmp / "bus.log").write_text("(1.000000) vcan0 020#0000000000000000 R\n")   # a candump recording
+    os.symlink(tmp / "bus.log", tmp / "buslink.log")
     places = {"log": str(tmp / "ride.mcap"), "cfg": str(tmp / "config.toml"), "dir": str(tmp), "tmp": str(tmp),
-              "link": str(tmp / "link.mcap"), "hard": str(tmp / "hard.mcap")}
-    files = {"log": tmp / "ride.mcap", "cfg": tmp / "config.toml", "whatif_log": tmp / "out" / "ride.whatif.mcap"}
+              "link": str(tmp / "link.mcap"), "hard": str(tmp / "hard.mcap"), "canrec": str(tmp / "bus.log"),
+              "canlink": str(tmp / "buslink.log")}
+    files = {"log": tmp / "ride.mcap", "cfg": tmp / "config.toml", "whatif_log": tmp / "out" / "ride.whatif.mcap",
+             "canrec": tmp / "bus.log"}
     before = {name: path.read_bytes() for name, path in files.items()}
 
     runs = htv_all([[a.format(**places) for a in args] for _, args, _ in CASES])

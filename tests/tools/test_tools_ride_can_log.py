@@ -86,14 +86,19 @@ def test_a_logged_ride_reads_back_and_plays_back_the_same(tmp_path, capsys, suff
 def test_can_log_refusals_are_one_line_with_status_2(tmp_path):
     existing = tmp_path / "old.blf"
     existing.write_bytes(b"")
+    empty = tmp_path / "empty.log"
+    empty.write_text("")
+    garbage = tmp_path / "garbage.log"
+    garbage.write_text("not a candump line\n")
     cases = [
         (("--can-log", str(tmp_path / "r.csv"), "--backend", "can:virtual:x"), "--can-log", ".blf, .asc, .log"),
         (("--can-log", str(tmp_path / "r.blf")), "--can-log applies to the CAN backends", "not sim"),
         (("--can-log", str(existing), "--backend", "can:virtual:x"), "already exists", "--force"),
-        (("--can-log", str(existing), "--backend", f"can:player:{existing}", "--force"),
-         "is the can:player recording", "never overwrites its input"),
         (("--backend", f"can:player:{tmp_path / 'r.csv'}"), "can:player:", ".blf, .asc, .log"),
         (("--backend", f"can:player:{tmp_path / 'missing.log'}"), "cannot read it", "missing.log"),
+        (("--backend", f"can:player:{existing}"), "cannot read it as a recording", "old.blf"),
+        (("--backend", f"can:player:{empty}"), "the recording holds no frame", "empty.log"),
+        (("--backend", f"can:player:{garbage}"), "cannot read it as a recording", "garbage.log"),
     ]
     for args, *named in cases:
         proc = htv("ride", "--duration", "1", *args)
