@@ -176,12 +176,14 @@ def open_hal(spec: str, **options) -> Hal:
     ``"sim"`` — the in-process simulated vehicle; ``"serial:URL"`` — any pyserial URL or
     device path (``serial:/dev/ttyUSB0``, ``serial:loop://``, ``serial:/dev/pts/3``);
     ``"can:INTERFACE:CHANNEL"`` — any python-can interface (``can:slcan:/dev/pts/4``,
-    ``can:socketcan:can0``, ``can:virtual:htv``).
+    ``can:socketcan:can0``, ``can:virtual:htv``); ``"can:player:FILE"`` — a recorded
+    ``.blf``/``.asc``/``.log`` file played as the bus
+    (:class:`~htv_hw.transport.can_hal.CanPlayerHal`).
     """
     name, _, rest = spec.partition(":")
     if name not in BACKENDS:
         raise ConfigError(f"unknown backend {spec!r}: expected one of {', '.join(BACKENDS)} "
-                          "(sim, serial:URL, can:INTERFACE:CHANNEL)")
+                          "(sim, serial:URL, can:INTERFACE:CHANNEL, can:player:FILE)")
     module_name, _, factory_name = BACKENDS[name].partition(":")
     factory = getattr(importlib.import_module(module_name), factory_name)
     return factory(rest, **options)

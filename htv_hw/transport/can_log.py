@@ -54,7 +54,7 @@ class FrameLog:
     def __init__(self, path: str) -> None:
         check_can_file(path, "--can-log")
         self.path = path
-        self.frames = 0          # frames written
+        self.frames = 0          # frames handed to the writer (it may fail on its next flush)
         self.drops = 0           # frames not written (queue full, or after an error)
         self.error = ""
         try:
