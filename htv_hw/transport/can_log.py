@@ -132,16 +132,18 @@ class PlayerBus(can.BusABC):
         self.channel_info = f"player {channel}"
         self.last_timestamp = math.nan
         self.frames_played = 0
+        self._damage = ""               # why the file cannot be read past the last frame
         super().__init__(channel, can_filters=can_filters, **kwargs)
 
     def _recv_internal(self, timeout: float | None):
+        if self._damage:
+            raise can.CanError(f"cannot read the recording: {self._damage}")
         frame = self._next
         if frame is not None:
             try:
                 self._next = next(self._frames, None)
-            except Exception as err:  # as in __init__: the file is damaged here
-                self._next = None
-                raise can.CanError(f"cannot read the recording: {one_line(err)}") from None
+            except Exception as err:  # as in __init__: the file is damaged after this frame
+                self._next, self._damage = None, one_line(err)
         if frame is None:
             if timeout:
                 time.sleep(timeout)

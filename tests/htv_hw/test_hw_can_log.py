@@ -70,3 +70,13 @@ def test_a_recording_plays_every_frame_in_order_then_is_quiet(tmp_path):
 def test_a_player_file_must_have_a_known_suffix():
     with pytest.raises(ConfigError, match=r"\.blf, \.asc, \.log"):
         PlayerBus("ride.trc")
+
+
+def test_a_recording_damaged_midway_plays_up_to_the_damage_then_fails(tmp_path):
+    path = tmp_path / "bus.log"
+    path.write_text("(1.000000) vcan0 020#0102030405060708 R\n(1.000100) vcan0 021#0102 R\nnot a frame\n")
+    bus = PlayerBus(str(path))
+    assert [f.arbitration_id for f in (bus.recv(0.0), bus.recv(0.0))] == [0x20, 0x21]
+    with pytest.raises(can.CanError, match="cannot read the recording"):
+        bus.recv(0.0)
+    bus.shutdown()
