@@ -160,6 +160,9 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
         report_started = time.perf_counter()
         files = report.write_report(ride, config, result, task.report, filter_runs)["files"]
         summary["report"] = {"dir": task.report, "files": files, "report_s": time.perf_counter() - report_started}
+    if ride.gaps:  # a recovered log: the stretch replayed is the first; say what the others are
+        outcome["stretches"] = [stretch.to_dict() for stretch in ride.stretches]
+        outcome["gaps"] = [{**gap.to_dict(), "text": str(gap)} for gap in ride.gaps]
     if ride.truncated_at is not None:
         outcome["status"] = 2
         outcome["error"] = (f"ride log {ride.path} stops early, replayed up to cycle {ride.cycles}: "

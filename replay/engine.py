@@ -39,6 +39,7 @@ from replay.logreader import ChannelMessages, RideLog, Truncation
 from replay.pipeline import ride_pipeline
 from replay.progress import progress
 from replay.recorder import DIAGNOSTIC_SOURCES
+from replay.recover import Gap, recovery_gaps
 from replay.ride import Lateness
 
 #: the /htv/command fields compared on every cycle (their names in reports), in message order
@@ -76,6 +77,36 @@ _TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_R
 
 Event = tuple[int, str, str]  # (level 0–5, name, message)
 
+#: why a stretch of a recovered log after a gap is not replayed: what the pipeline carries
+#: from cycle to cycle that the log does not hold
+NO_RESTART_STATE = ("the log does not hold all the state the pipeline carries from cycle to cycle (among it the "
+                    "Kalman filter's covariance, the supervisor's cycle counters, filtered battery voltage and "
+                    "pushback integral), so no replay can restart there exactly")
+
+
+@dataclass(frozen=True)
+class Stretch:
+    """A readable stretch of a recovered log (``htv log recover``): the consecutive
+    cycles ``first_cycle`` … ``first_cycle + cycles − 1`` whose every message was saved,
+    from sample time ``start_ns`` to ``end_ns`` (the first and last cycle's
+    ``Sample.t_ns``) [ns].  Only the stretch from cycle 0 can be replayed exactly
+    (``restartable``): the pipeline starts there from its initial state; after a gap it
+    would need the state it carried across (:data:`NO_RESTART_STATE`)."""
+
+    first_cycle: int
+    cycles: int
+    start_ns: int
+    end_ns: int
+
+    @property
+    def restartable(self) -> bool:
+        return self.first_cycle == 0
+
+    def to_dict(self) -> dict:
+        return {"first_cycle": self.first_cycle, "cycles": self.cycles, "start_ns": self.start_ns,
+                "end_ns": self.end_ns, "checked": self.restartable,
+                "why_not": None if self.restartable else NO_RESTART_STATE}
+
 
 @dataclass
 class LoggedRide:
@@ -92,7 +123,10 @@ class LoggedRide:
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
     ``devices`` (DeviceSet); ``path``; ``truncated_at`` (:class:`Truncation` or None);
-    ``excitation`` (:class:`~replay.identify.Excitation` of an identification ride, else None)."""
+    ``excitation`` (:class:`~replay.identify.Excitation` of an identification ride, else None);
+    for a recovered log with gaps (:func:`replay.recover.recovery_gaps`), its ``gaps``
+    and all its readable ``stretches`` (:class:`Stretch`), of which this ride holds the
+    first, from cycle 0 (both empty for a log without gaps)."""
 
     path: str
     config: object
@@ -109,6 +143,8 @@ class LoggedRide:
     events: dict[int, list[Event]] = field(default_factory=dict)
     truncated_at: Truncation | None = None
     excitation: object = None
+    gaps: tuple[Gap, ...] = ()
+    stretches: tuple[Stretch, ...] = ()
 
     @property
     def cycles(self) -> int:
@@ -352,6 +388,39 @@ def _collector_paused():
             gc.enable()
 
 
+def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int) -> tuple[Stretch, ...]:
+    """The readable stretches of a recovered log with ``gaps`` from its sample channel
+    ``samples`` (MCAP sequence = cycle); ``offset_ns`` is log time − sample time [ns].
+    A gap's log times are those of the last message read before it and the first after,
+    and a cycle's messages share its log time (docs/log-format.md), so the cycles wholly
+    read are those strictly between one gap's last time and the next one's first."""
+    bounds = [None, *(t for g in gaps for t in (g.before_log_ns, g.after_log_ns)), None]
+    times = np.asarray(samples.log_times, dtype=np.int64)
+    stretches = []
+    for number, (start, end) in enumerate(zip(bounds[::2], bounds[1::2])):
+        if number and start is None:  # a gap with nothing read after it ends the log
+            break
+        inside = np.ones(times.size, dtype=bool)
+        if start is not None:
+            inside &= times > start
+        if end is not None:
+            inside &= times < end
+        index = np.flatnonzero(inside)
+        if index.size:
+            first, last = int(index[0]), int(index[-1])
+            stretches.append(Stretch(samples.sequences[first], index.size, samples.log_times[first] - offset_ns,
+                                     samples.log_times[last] - offset_ns))
+    return tuple(stretches)
+
+
+def _before(channel: ChannelMessages, log_time_ns: int | None) -> ChannelMessages:
+    """The messages of ``channel`` up to the first with a log time at or after
+    ``log_time_ns`` [ns] (none for None)."""
+    times = channel.log_times
+    n = 0 if log_time_ns is None else next((i for i, t in enumerate(times) if t >= log_time_ns), len(times))
+    return ChannelMessages(*(column[:n] for column in channel))
+
+
 @_collector_paused()
 def load_ride(log: RideLog) -> LoggedRide:
     """The replay inputs and logged outputs of ``log``, in one pass (see the module
@@ -370,6 +439,13 @@ def load_ride(log: RideLog) -> LoggedRide:
     ride = LoggedRide(path, config, devices, excitation=_excitation(log))
     channels = log.read_channels(_TOPICS)
     ride.truncated_at = log.truncated_at
+    ride.gaps = tuple(recovery_gaps(log))
+    if ride.gaps:  # a recovered log: replay its first stretch, the messages before the first gap
+        ride.stretches = _stretches(channels[lf.TOPIC_SAMPLE], ride.gaps, log.log_time_offset_ns)
+        if not ride.stretches or not ride.stretches[0].restartable:
+            raise LogFormatError(f"ride log {path}: its first gap ({ride.gaps[0]}) leaves no readable stretch from "
+                                 f"cycle 0, where a replay starts; after a gap {NO_RESTART_STATE}")
+        channels = {topic: _before(channel, ride.gaps[0].before_log_ns) for topic, channel in channels.items()}
     rows, problems = {}, []
     for topic in _TOPICS:
         rows[topic], problem = _rows(path, topic, channels[topic])

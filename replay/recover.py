@@ -22,7 +22,7 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from htv_ctrl.errors import ConfigError
+from htv_ctrl.errors import ConfigError, LogFormatError
 from replay import logformat as lf
 from replay.logreader import RideLog, Truncation
 
@@ -144,6 +144,23 @@ def recover(source, target, force: bool = False) -> RecoveryReport:
             raise ConfigError(f"cannot write recovered log {target}: {err.strerror or err}") from None
         raise
     return RecoveryReport(source, target, sum(counts.values()), counts, log.truncated_at, last, gaps)
+
+
+def recovery_gaps(log: RideLog) -> list[Gap]:
+    """The gaps a recovered log ``log`` records (its :data:`META_GAP` records, in file
+    order); [] for a log that was never recovered or lost nothing.  Raises
+    :class:`~htv_ctrl.errors.LogFormatError` for a record that is not a gap."""
+    gaps = []
+    for number in range(len(log.metadata)):
+        record = log.metadata.get(f"{META_GAP}{number}")
+        if record is None:
+            break
+        try:
+            gaps.append(Gap(**json.loads(record["json"])))
+        except (KeyError, TypeError, ValueError) as err:
+            raise LogFormatError(f"ride log {log.path}: its {META_GAP}{number} metadata record is invalid: "
+                                 f"{err}") from None
+    return gaps
 
 
 def _gap(broken: Truncation, end_offset: int, after_log_ns: int | None, offset_ns: int) -> Gap:

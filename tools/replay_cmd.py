@@ -120,6 +120,34 @@ def _print_check(r: dict) -> None:
         print(f"and {len(r['findings']) - _FINDINGS_SHOWN} more integrity findings (--json lists them all)")
 
 
+def _span(start_ns, end_ns) -> str:
+    """A span of sample time [ns] in seconds; None at either end is the start / end of the log."""
+    start = "the start" if start_ns is None else f"{start_ns / 1e9:.3f} s"
+    return f"{start}-" + ("the end" if end_ns is None else f"{end_ns / 1e9:.3f} s")
+
+
+def _stretch_lines(r: dict) -> list[str]:
+    """The lines of a recovered log's readable stretches and gaps (sample time), in time order."""
+    stretches, gaps = r["stretches"], r["gaps"]
+    checked = sum(s["checked"] for s in stretches)
+    what = "checked" if "mismatches" in r else "replayed"
+    lines = [f"recovered log: {len(stretches)} readable stretch{'es' if len(stretches) != 1 else ''}, "
+             f"{len(gaps)} gap{'s' if len(gaps) != 1 else ''}; {checked} {what} (sample time):"]
+    events = [(s["start_ns"], 1, s) for s in stretches] + \
+        [(-1 if g["before_sample_ns"] is None else g["before_sample_ns"], 0, g) for g in gaps]
+    for _, is_stretch, item in sorted(events, key=lambda e: e[:2]):
+        if is_stretch:
+            s = item
+            cycles = f"cycles {s['first_cycle']}-{s['first_cycle'] + s['cycles'] - 1}"
+            state = f"{what} exactly above" if s["checked"] and "mismatches" in r else what if s["checked"] else \
+                f"NOT {what}: {s['why_not']}"
+            lines.append(f"  stretch {_span(s['start_ns'], s['end_ns'])} ({cycles}): {state}")
+        else:
+            lines.append(f"  gap     {_span(item['before_sample_ns'], item['after_sample_ns'])} "
+                         f"(bytes {item['offset']}-{item['end_offset']}): {item['cause']}")
+    return lines
+
+
 def _whatif_part(r: dict) -> dict | None:
     """The what-if comparison in one log's result (the result itself without --check)."""
     return r.get("whatif") if "mismatches" in r else r
@@ -138,6 +166,8 @@ def _print_one(r: dict, as_json: bool) -> int:
             _print_check(r)
         if _whatif_part(r) is not None:
             _print_whatif(_whatif_part(r))
+        if "stretches" in r:
+            print("\n".join(_stretch_lines(r)))
     if "error" in r:
         print(f"htv replay: error: {r['error']}", file=sys.stderr)
     return r["status"]
@@ -167,6 +197,11 @@ def _summary_line(r: dict) -> str:
             parts.append(f"wrote {w['out']}")
         if "report" in w:
             parts.append(f"report in {w['report']['dir']}")
+    if "stretches" in r:
+        gaps = ", ".join(_span(g["before_sample_ns"], g["after_sample_ns"]) for g in r["gaps"])
+        n = len(r["stretches"])
+        parts.append(f"recovered: {'the first of ' if n > 1 else ''}{n} readable stretch{'es' if n > 1 else ''} "
+                     f"replayed (gaps {gaps} of sample time)")
     if "error" in r:
         parts.append(f"error: {r['error']}")
     return f"{r['path']}: " + "; ".join(parts)
