@@ -388,6 +388,27 @@ def _collector_paused():
             gc.enable()
 
 
+def data_ends(ride: LoggedRide) -> dict | None:
+    """Where the data of a recovered ``ride`` ends — its first stretch, all that
+    :func:`load_ride` loads and :mod:`replay.identify` and :mod:`replay.tune` use — in
+    ride time (since the first cycle, the time they work in) [s]: ``data_ends_s`` (the
+    last cycle plus one period), ``gaps`` ([start_s, end_s or None for the end of the
+    log] each), ``later_stretches`` (not used) and a ``text`` saying so; None for a log
+    without gaps."""
+    if not ride.gaps:
+        return None
+    t0 = ride.samples[0].t_ns
+    end_s = (ride.samples[-1].t_ns - t0) / 1e9 + 1.0 / ride.config.rate_hz
+    gaps = [[None if g.before_sample_ns is None else (g.before_sample_ns - t0) / 1e9,
+             None if g.after_sample_ns is None else (g.after_sample_ns - t0) / 1e9] for g in ride.gaps]
+    later = len(ride.stretches) - 1
+    spans = ", ".join(f"{'the start' if a is None else f'{a:.3f} s'}-{'the end' if b is None else f'{b:.3f} s'}"
+                      for a, b in gaps)
+    unused = f"; {later} later readable stretch{'es' if later != 1 else ''} not used" if later else ""
+    return {"data_ends_s": end_s, "gaps": gaps, "later_stretches": later,
+            "text": f"data ends at {end_s:.3f} s (recovered log; gap{'s' if len(gaps) != 1 else ''} {spans}{unused})"}
+
+
 def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int) -> tuple[Stretch, ...]:
     """The readable stretches of a recovered log with ``gaps`` from its sample channel
     ``samples`` (MCAP sequence = cycle); ``offset_ns`` is log time − sample time [ns].

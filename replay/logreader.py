@@ -16,6 +16,7 @@ all raises :class:`~htv_ctrl.errors.LogFormatError` with one line.
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -47,15 +48,19 @@ _RECORD_SIZE_LIMIT = 1 << 30
 @dataclass(frozen=True, slots=True)
 class Truncation:
     """Where a log stops being readable: ``offset`` [byte] of the first unreadable
-    record, ``log_time_ns`` [ns] of the last message read before it (None if none) and
-    the ``reason``."""
+    record, ``log_time_ns`` [ns] of the last message read before it (None if none), the
+    ``reason``, and the log's ``offset_ns`` (log time − sample time, the ride's own
+    clock, :attr:`RideLog.log_time_offset_ns`; set by :class:`RideLog`) [ns], so the text
+    says the time on the ride's clock, not the wall clock log time is on."""
 
     offset: int
     log_time_ns: int | None
     reason: str
+    offset_ns: int = 0
 
     def __str__(self) -> str:
-        after = f", after log time {self.log_time_ns / 1e9:.3f} s" if self.log_time_ns is not None else ""
+        after = (f", after sample time {(self.log_time_ns - self.offset_ns) / 1e9:.3f} s"
+                 if self.log_time_ns is not None else "")
         return f"unreadable from byte {self.offset}{after}: {self.reason}"
 
 
@@ -532,7 +537,13 @@ class RideLog:
             self.log_time_offset_ns = lf.log_time_offset(self.metadata)
         except LogFormatError as err:
             raise LogFormatError(f"{where}: {err}") from None
+        self._stopped(self.truncated_at)
         self.start_utc = self.metadata.get(lf.META_CLOCK, {}).get("start_utc")
+
+    def _stopped(self, truncation: Truncation | None) -> None:
+        """Set :attr:`truncated_at` to ``truncation`` on this log's clock (its ``offset_ns``)."""
+        self.truncated_at = None if truncation is None else \
+            dataclasses.replace(truncation, offset_ns=self.log_time_offset_ns)
 
     def _json_record(self, name: str) -> dict:
         record = self.metadata.get(name)
@@ -582,7 +593,7 @@ class RideLog:
                     break
                 yield topic, message
             if scan.truncation is not None and self.truncated_at is None:
-                self.truncated_at = scan.truncation
+                self._stopped(scan.truncation)
 
     def read_channels(self, topics: Iterable[str]) -> dict[str, ChannelMessages]:
         """{topic: :class:`ChannelMessages`}: every message on ``topics``, undecoded, read
@@ -603,7 +614,7 @@ class RideLog:
                 scan = _Scan(f)
                 scan.gather(channels)
                 if scan.truncation is not None and self.truncated_at is None:
-                    self.truncated_at = scan.truncation
+                    self._stopped(scan.truncation)
         return {self._topic_of[cid]: messages for cid, messages in channels.items()}
 
     def _channel_ids(self, topics: Iterable[str]) -> set[int]:
@@ -695,7 +706,9 @@ def summarize(log: RideLog) -> dict:
         "ending": recorder.get("ending", "not closed: the recorder stopped without finishing the file"),
         "truncated_at": None if log.truncated_at is None else {
             "offset": log.truncated_at.offset, "log_time_ns": log.truncated_at.log_time_ns,
-            "reason": log.truncated_at.reason},
+            "sample_time_ns": None if log.truncated_at.log_time_ns is None else
+            log.truncated_at.log_time_ns - log.truncated_at.offset_ns,
+            "reason": log.truncated_at.reason, "text": str(log.truncated_at)},
         "duration_s": duration,
         "channels": dict(log.counts),
         "rates_hz": {topic: (n / duration if duration > 0 else None) for topic, n in log.counts.items()},

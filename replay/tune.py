@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +43,7 @@ from htv_ctrl.errors import ConfigError, HtvError
 from htv_ctrl.metrics import control_effort, iae
 from htv_ctrl.model import PlantChannel
 from replay.candidates import Candidates, ChannelInputs, closed_loop_radius, simulate
-from replay.engine import load_ride
+from replay.engine import data_ends, load_ride
 from replay.identify import Identification, RideArrays, identify_log
 from replay.logreader import RideLog
 from replay.progress import bar
@@ -302,7 +302,8 @@ BOUND_SHARE = 0.01
 @dataclass(frozen=True, eq=False)
 class TuneResult:
     """The ``problem``, the ``tuned`` configuration, ``before``/``after`` summaries
-    (:func:`summarise`), the search's ``generations`` and ``evaluations``."""
+    (:func:`summarise`), the search's ``generations`` and ``evaluations``; for a
+    recovered log, where its data ends (``data_ends``, :func:`replay.engine.data_ends`)."""
 
     problem: TuneProblem
     tuned: ControllerConfig
@@ -310,6 +311,7 @@ class TuneResult:
     after: dict
     generations: int
     evaluations: int
+    data_ends: dict | None = None
 
     def document(self) -> dict:
         """Plain data (JSON ready) for the report."""
@@ -326,6 +328,7 @@ class TuneResult:
             "model_rerun": model_rerun(p),
             "before": self.before, "after": self.after,
             "on_bounds": self.on_bounds(),
+            "data_ends": self.data_ends,
         }
 
     def on_bounds(self, share: float = BOUND_SHARE) -> list[dict]:
@@ -446,7 +449,7 @@ def tune_log(path, objective: str = "iae", seed: int = 0, maxiter: int = 30, pop
     identification = identify_log(ride)
     problem = build_problem(RideArrays.from_log(ride), identification, ride.config, objective,
                             TuneLimits.from_config(ride.config, max_tilt))
-    return tune(problem, seed, maxiter, popsize, show_progress)
+    return replace(tune(problem, seed, maxiter, popsize, show_progress), data_ends=data_ends(ride))
 
 
 # -- the report -------------------------------------------------------------------------------
@@ -474,6 +477,7 @@ def markdown(result: TuneResult) -> str:
              "The model rerun with the original configuration against the log: "
              + ", ".join(f"{c} rms difference {m['rms_difference_deg']:.3g} deg (logged rms {m['rms_logged_deg']:.3g} "
                          f"deg), correlation {m['correlation']:.3f}" for c, m in doc["model_rerun"].items()) + ".", "",
+             *([f"The ride log is a recovered one: its {doc['data_ends']['text']}.", ""] if doc["data_ends"] else []),
              "| | before | after |", "|---|---|---|"]
     on_bounds = bounds_sentence(doc["on_bounds"])
     if on_bounds is not None:

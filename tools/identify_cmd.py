@@ -50,7 +50,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _print_identification(path: str, summary: dict) -> None:
     from replay.identify import seconds_span
 
-    print(f"{path}: identified over {seconds_span(*summary['window_s'])} of ride time")
+    ends = "" if summary["data_ends"] is None else f"; {summary['data_ends']['text']}"
+    print(f"{path}: identified over {seconds_span(*summary['window_s'])} of ride time{ends}")
     for channel in ("pitch", "yaw"):
         fit = summary[channel]
         print(f"{channel}: R^2 {fit['r2']:.3f} (physical terms {fit['r2_physical']:.3f}), residual rms "
@@ -96,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError("--what-if needs a change: give --set KEY=VALUE or --filter")
         changed = whatif.whatif_config(ride.config, args.settings, args.filter)  # validated before the fit
     result = identify.identify_log(ride, window=args.window)
-    out = {"path": ride.path, "cycles": ride.cycles, "excitation": ride.excitation.to_dict(), **result.summary()}
+    out = {"path": ride.path, "cycles": ride.cycles, "excitation": ride.excitation.to_dict(), **result.summary(),
+           "data_ends": engine.data_ends(ride)}
     if args.figure is not None:
         try:
             identify.fit_figure(result, identify.RideArrays.from_log(ride), args.figure)

@@ -1,7 +1,9 @@
 """Summarise a ride log: duration, channels and rates, gaps, events, overruns, drops, configuration.
 
 Prints what ``replay.logreader.summarize`` finds in the log; ``--json`` prints it as one
-object (keys include duration_s, channels, events, overruns, drops, format_version).  A
+object (keys include duration_s, channels, events, overruns, drops, format_version,
+truncated_at, recovery_gaps).  Where a broken log stops, and the gaps a recovered one
+records (``htv log recover``), are said in sample time, the ride's own clock.  A
 what-if output (``htv replay --set … --out``) is summarised too
 (``replay.whatif.summarize_whatif``: source, settings, changed keys, cycles, channels).
 """
@@ -46,6 +48,7 @@ def _whatif(s: dict, as_json: bool) -> int:
 def run(args: argparse.Namespace) -> int:
     from htv_ctrl.errors import LogFormatError
     from replay.logreader import RideLog, summarize
+    from replay.recover import recovery_gaps
     from replay.whatif import summarize_whatif
 
     try:
@@ -58,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
         if whatif is None:
             raise
         return _whatif(whatif, args.json)
-    s = summarize(log)
+    s = {**summarize(log), "recovery_gaps": [{**gap.to_dict(), "text": str(gap)} for gap in recovery_gaps(log)]}
     if args.json:
         print(json.dumps(s, indent=2, ensure_ascii=False))
         return 0
@@ -68,6 +71,10 @@ def run(args: argparse.Namespace) -> int:
         lines.append(f"NOT COMPLETE: {log.truncated_at} — `htv log recover` rebuilds it")
     elif not s["closed"]:
         lines.append("NOT CLOSED: no summary; `htv log recover` rebuilds the index")
+    if s["recovery_gaps"]:
+        lines.append(f"RECOVERED by `htv log recover`, with {len(s['recovery_gaps'])} gap"
+                     f"{'s' if len(s['recovery_gaps']) != 1 else ''} (the data lost there is not in this file):")
+        lines += [f"  {gap['text']}" for gap in s["recovery_gaps"]]
     if s["start_utc"] is not None:
         lines.append(f"recorded {s['start_utc']} (UTC; the log times are on this clock)")
     lines.append(f"ending: {s['ending']}")

@@ -80,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{args.log}: tuned for {args.objective} over {doc['window_steps']} cycles, "
           f"{doc['generations']} generations, {doc['evaluations']} candidates")
+    if doc["data_ends"] is not None:
+        print(f"  {doc['data_ends']['text']}")
     print(f"  {'':<28} {'before':>12} {'after':>12}")
     for key, label in _ROWS:
         before, after = _value(doc["before"], key), _value(doc["after"], key)
