@@ -123,3 +123,71 @@ def test_the_command_prints_the_gaps_and_its_json_lists_them(ride, tmp_path):
     assert done.returncode == 0, done.stderr
     gaps = json.loads(done.stdout)["gaps"]
     assert [(g["offset"], g["end_offset"]) for g in gaps] == spans and all(g["cause"] for g in gaps)
+
+
+def _recovered(ride, case, tmp_path) -> Path:
+    damaged, _, _ = _damage(ride, case)
+    (tmp_path / "broken.mcap").write_bytes(damaged)
+    recover(tmp_path / "broken.mcap", tmp_path / "fixed.mcap")
+    return tmp_path / "fixed.mcap"
+
+
+def _replay(*args):
+    return subprocess.run([sys.executable, "-m", "tools.cli", "replay", *map(str, args)], capture_output=True,
+                          text=True, cwd=REPO)
+
+
+def test_a_log_truncated_at_half_and_recovered_replays_its_stretch_exactly(ride, tmp_path):
+    _, chunks, per_chunk, _ = ride
+    fixed = _recovered(ride, "truncated", tmp_path)
+    done = _replay(fixed, "--check", "--json")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    _, lost, _ = _damage(ride, "truncated")
+    kept_samples = sum(per_chunk[i]["/htv/sample"] for i in range(lost[0]))
+    assert result["exact"] and result["mismatches"] == 0
+    # every cycle before the gap but the one it cuts through
+    assert result["cycles"] == kept_samples - 1
+    [stretch] = result["stretches"]
+    assert stretch["first_cycle"] == 0 and stretch["cycles"] == result["cycles"] and stretch["checked"]
+    [gap] = result["gaps"]
+    assert gap["after_sample_ns"] is None and stretch["end_ns"] < gap["before_sample_ns"]
+    done = _replay(fixed, "--check")
+    assert done.returncode == 0, done.stderr
+    assert "1 readable stretch, 1 gap; 1 checked (sample time):" in done.stdout
+    assert f"stretch {stretch['start_ns'] / 1e9:.3f} s-{stretch['end_ns'] / 1e9:.3f} s (cycles 0-" in done.stdout
+    assert f"gap     {gap['before_sample_ns'] / 1e9:.3f} s-the end" in done.stdout
+
+
+def test_a_log_flipped_in_two_chunks_replays_its_first_stretch_and_reports_the_others_unchecked(ride, tmp_path):
+    fixed = _recovered(ride, "flipped", tmp_path)
+    done = _replay(fixed, "--check", "--json")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    stretches, gaps = result["stretches"], result["gaps"]
+    assert len(gaps) == 2 and len(stretches) == 3
+    assert [s["checked"] for s in stretches] == [True, False, False] and stretches[0]["first_cycle"] == 0
+    assert all("no replay can restart there exactly" in s["why_not"] for s in stretches[1:])
+    assert result["exact"] and result["cycles"] == stretches[0]["cycles"]
+    # the stretches and gaps alternate in sample time, each stretch wholly outside the gaps
+    for before, gap, after in zip(stretches, gaps, stretches[1:]):
+        assert before["end_ns"] < gap["before_sample_ns"] < gap["after_sample_ns"] < after["start_ns"]
+        assert after["first_cycle"] > before["first_cycle"] + before["cycles"]
+    text = _replay(fixed, "--check").stdout
+    assert "3 readable stretches, 2 gaps; 1 checked (sample time):" in text
+    assert text.count("NOT checked: the log does not hold all the state") == 2
+    for gap in gaps:
+        assert f"gap     {gap['before_sample_ns'] / 1e9:.3f} s-{gap['after_sample_ns'] / 1e9:.3f} s" in text
+
+
+def test_a_recovered_log_without_a_stretch_from_cycle_0_is_refused_in_one_line(ride, tmp_path):
+    data, chunks, _, _ = ride
+    broken = bytearray(data)
+    first = chunks[0]
+    middle = first.chunk_start_offset + first.chunk_length // 2
+    broken[middle:middle + 20] = bytes(b ^ 0xFF for b in broken[middle:middle + 20])
+    (tmp_path / "broken.mcap").write_bytes(bytes(broken))
+    recover(tmp_path / "broken.mcap", tmp_path / "fixed.mcap")
+    done = _replay(tmp_path / "fixed.mcap", "--check")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "leaves no readable stretch from cycle 0" in done.stderr and len(done.stderr.strip().splitlines()) == 1

@@ -61,6 +61,11 @@ def test_inspect_says_where_a_broken_log_stops(logs):
     done = htv("inspect", logs / "broken.mcap")
     assert done.returncode == 0, done.stderr
     assert "NOT COMPLETE: unreadable from byte" in done.stdout and "htv log recover" in done.stdout
+    # on the samples' clock (the ride's seconds), not the log time (the wall clock since 1970)
+    after = float(done.stdout.split(", after sample time ")[1].split(" s:")[0])
+    assert 0.0 < after < 600.0
+    summary = json.loads(htv("inspect", logs / "broken.mcap", "--json").stdout)["truncated_at"]
+    assert summary["sample_time_ns"] == round(after * 1e9) and f"after sample time {after:.3f} s" in summary["text"]
 
 
 def test_log_recover_writes_an_indexed_copy_and_reports_it(logs, tmp_path):

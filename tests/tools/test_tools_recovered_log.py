@@ -1,0 +1,57 @@
+"""`htv identify`, `htv tune` and `htv inspect` on an identification ride truncated at
+50 % and recovered (`htv log recover`): they use the data before the gap and say where
+it ends; inspect lists the gap."""
+
+import json
+
+import pytest
+from cli_runner import htv
+
+
+@pytest.fixture(scope="module")
+def recovered(excited_ride_log, tmp_path_factory):
+    """(the recovered log, the sample time [ns] where its gap starts)."""
+    folder = tmp_path_factory.mktemp("recovered")
+    data = excited_ride_log.read_bytes()
+    (folder / "half.mcap").write_bytes(data[:len(data) // 2])
+    done = htv("log", "recover", folder / "half.mcap", folder / "fixed.mcap", "--json")
+    assert done.returncode == 0, done.stderr
+    [gap] = json.loads(done.stdout)["gaps"]
+    assert gap["after_sample_ns"] is None
+    return folder / "fixed.mcap", gap["before_sample_ns"]
+
+
+def test_identify_on_a_recovered_log_uses_the_data_before_the_gap_and_says_where_it_ends(recovered):
+    path, gap_ns = recovered
+    done = htv("identify", path, "--json")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    ends = out["data_ends"]
+    # ride time starts at the first cycle, 5 ms of sample time at 200 Hz; the excitation runs 8-30 s
+    assert 8.0 < ends["data_ends_s"] < 30.0 and ends["gaps"] == [[pytest.approx(gap_ns / 1e9 - 0.005), None]]
+    assert out["window_s"] == [8.0, pytest.approx(ends["data_ends_s"])]
+    assert ends["data_ends_s"] == pytest.approx(out["cycles"] / 200.0)
+    assert ends["later_stretches"] == 0
+    text = htv("identify", path).stdout.splitlines()[0]
+    assert text == (f"{path}: identified over 8 to {ends['data_ends_s']:g} s of ride time; data ends at "
+                    f"{ends['data_ends_s']:.3f} s (recovered log; gap {ends['gaps'][0][0]:.3f} s-the end)")
+
+
+def test_tune_on_a_recovered_log_says_where_the_data_ends(recovered, tmp_path):
+    path, _ = recovered
+    done = htv("tune", path, "--out", tmp_path / "tuned.toml", "--maxiter", "2", "--popsize", "4",
+               "--report", tmp_path / "report")
+    assert done.returncode == 0, done.stderr
+    doc = json.loads((tmp_path / "report" / "tune.json").read_text())
+    text = doc["data_ends"]["text"]
+    assert text.startswith("data ends at ") and f"  {text}" in done.stdout.splitlines()
+    assert text in (tmp_path / "report" / "tune.md").read_text()
+    assert doc["window_steps"] == pytest.approx((doc["data_ends"]["data_ends_s"] - 8.0) * 200.0, abs=1)
+
+
+def test_inspect_lists_the_gaps_of_a_recovered_log_in_sample_time(recovered):
+    path, gap_ns = recovered
+    lines = htv("inspect", path).stdout.splitlines()
+    assert lines[1] == "RECOVERED by `htv log recover`, with 1 gap (the data lost there is not in this file):"
+    assert f"(sample time {gap_ns / 1e9:.3f} s to the end)" in lines[2]
+    assert json.loads(htv("inspect", path, "--json").stdout)["recovery_gaps"][0]["before_sample_ns"] == gap_ns
