@@ -14,7 +14,10 @@ the logged ones with ``==`` (NaN equal to NaN) and checks the logged inputs' int
 (:mod:`replay.integrity`); :func:`check` does all three.
 
 A truncated log replays up to its last complete cycle (``LoggedRide.truncated_at`` says
-where the file stops); a log whose per-cycle messages are not cycles 0, 1, 2, … (the
+where the file stops); a recovered log with gaps (``htv log recover``) replays its readable
+stretch from cycle 0 (:class:`Stretch`; ``LoggedRide.stretches`` lists all of them and
+``LoggedRide.gaps`` the gaps; a later stretch cannot be restarted exactly,
+:data:`NO_RESTART_STATE`); a log whose per-cycle messages are not cycles 0, 1, 2, … (the
 recorder dropped some, or a message is duplicated or out of order) cannot be rerun
 exactly and raises :class:`~htv_ctrl.errors.LogFormatError` naming what was found.
 """
@@ -104,7 +107,7 @@ class Stretch:
 
     def to_dict(self) -> dict:
         return {"first_cycle": self.first_cycle, "cycles": self.cycles, "start_ns": self.start_ns,
-                "end_ns": self.end_ns, "checked": self.restartable,
+                "end_ns": self.end_ns, "replayed": self.restartable,
                 "why_not": None if self.restartable else NO_RESTART_STATE}
 
 

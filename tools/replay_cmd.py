@@ -8,7 +8,11 @@ logged samples' integrity (checksum, sequence numbers, timestamps, status bits:
 compared and the largest difference; exit status 0 on an exact match, 1 on any mismatch
 or finding (naming the first cycle and field that differ), 2 for a log that cannot be
 read (a duplicated or reordered message is named as such) — a truncated one is still
-replayed up to its last complete cycle and the line says where it stopped.  ``--json``
+replayed up to its last complete cycle and the line says where it stopped.  A recovered
+log with gaps (``htv log recover``) is checked over its readable stretch from cycle 0; every
+stretch and gap is listed in sample time, each later stretch marked not checked (the log
+does not hold the state to restart the pipeline there exactly; ``stretches``, ``gaps`` in
+``--json``).  ``--json``
 prints one object (cycles, mismatches, max_abs_diff, first_mismatch, findings, timing, …).
 
 What-if: ``--set KEY=VALUE`` (repeatable, any configuration key, validated) and
@@ -129,18 +133,18 @@ def _span(start_ns, end_ns) -> str:
 def _stretch_lines(r: dict) -> list[str]:
     """The lines of a recovered log's readable stretches and gaps (sample time), in time order."""
     stretches, gaps = r["stretches"], r["gaps"]
-    checked = sum(s["checked"] for s in stretches)
+    replayed = sum(s["replayed"] for s in stretches)
     what = "checked" if "mismatches" in r else "replayed"
     lines = [f"recovered log: {len(stretches)} readable stretch{'es' if len(stretches) != 1 else ''}, "
-             f"{len(gaps)} gap{'s' if len(gaps) != 1 else ''}; {checked} {what} (sample time):"]
+             f"{len(gaps)} gap{'s' if len(gaps) != 1 else ''}; {replayed} {what} (sample time):"]
     events = [(s["start_ns"], 1, s) for s in stretches] + \
         [(-1 if g["before_sample_ns"] is None else g["before_sample_ns"], 0, g) for g in gaps]
     for _, is_stretch, item in sorted(events, key=lambda e: e[:2]):
         if is_stretch:
             s = item
             cycles = f"cycles {s['first_cycle']}-{s['first_cycle'] + s['cycles'] - 1}"
-            state = f"{what} exactly above" if s["checked"] and "mismatches" in r else what if s["checked"] else \
-                f"NOT {what}: {s['why_not']}"
+            state = f"NOT {what}: {s['why_not']}" if not s["replayed"] else \
+                "checked (the result above)" if "mismatches" in r else what
             lines.append(f"  stretch {_span(s['start_ns'], s['end_ns'])} ({cycles}): {state}")
         else:
             lines.append(f"  gap     {_span(item['before_sample_ns'], item['after_sample_ns'])} "

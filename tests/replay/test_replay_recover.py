@@ -149,7 +149,7 @@ def test_a_log_truncated_at_half_and_recovered_replays_its_stretch_exactly(ride,
     # every cycle before the gap but the one it cuts through
     assert result["cycles"] == kept_samples - 1
     [stretch] = result["stretches"]
-    assert stretch["first_cycle"] == 0 and stretch["cycles"] == result["cycles"] and stretch["checked"]
+    assert stretch["first_cycle"] == 0 and stretch["cycles"] == result["cycles"] and stretch["replayed"]
     [gap] = result["gaps"]
     assert gap["after_sample_ns"] is None and stretch["end_ns"] < gap["before_sample_ns"]
     done = _replay(fixed, "--check")
@@ -166,7 +166,7 @@ def test_a_log_flipped_in_two_chunks_replays_its_first_stretch_and_reports_the_o
     result = json.loads(done.stdout)
     stretches, gaps = result["stretches"], result["gaps"]
     assert len(gaps) == 2 and len(stretches) == 3
-    assert [s["checked"] for s in stretches] == [True, False, False] and stretches[0]["first_cycle"] == 0
+    assert [s["replayed"] for s in stretches] == [True, False, False] and stretches[0]["first_cycle"] == 0
     assert all("no replay can restart there exactly" in s["why_not"] for s in stretches[1:])
     assert result["exact"] and result["cycles"] == stretches[0]["cycles"]
     # the stretches and gaps alternate in sample time, each stretch wholly outside the gaps
