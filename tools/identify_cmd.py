@@ -4,7 +4,8 @@
 channel's constant (friction/bias) term from a log recorded with ``htv ride --excite``
 (replay.identify.identify_log; docs/identification.md), over the excitation's window or
 ``--window T0 T1``, and prints them with their 95 % intervals, whether each is
-identified, and the fit quality (R², residual).  ``--figure FIT.png`` writes the fit
+identified, and the fit quality (R², residual).  On a recovered log with gaps (``htv log
+recover``) it uses the data before the first gap and says where that ends (``data_ends``).  ``--figure FIT.png`` writes the fit
 figure; ``--json`` prints one object.  ``--what-if --set KEY=VALUE`` (repeatable) or
 ``--filter`` rides the full simulator closed loop on the identified plant twice — with
 the logged configuration and with the changed one — and prints both rides' metrics
@@ -96,9 +97,15 @@ def run(args: argparse.Namespace) -> int:
         if not (args.settings or args.filter is not None):
             raise ConfigError("--what-if needs a change: give --set KEY=VALUE or --filter")
         changed = whatif.whatif_config(ride.config, args.settings, args.filter)  # validated before the fit
-    result = identify.identify_log(ride, window=args.window)
+    ends = engine.data_ends(ride)
+    try:
+        result = identify.identify_log(ride, window=args.window)
+    except (ConfigError, identify.IdentificationError) as err:
+        if ends is None:
+            raise
+        raise type(err)(f"{err}; {ends['text']}") from None
     out = {"path": ride.path, "cycles": ride.cycles, "excitation": ride.excitation.to_dict(), **result.summary(),
-           "data_ends": engine.data_ends(ride)}
+           "data_ends": ends}
     if args.figure is not None:
         try:
             identify.fit_figure(result, identify.RideArrays.from_log(ride), args.figure)

@@ -55,3 +55,10 @@ def test_inspect_lists_the_gaps_of_a_recovered_log_in_sample_time(recovered):
     assert lines[1] == "RECOVERED by `htv log recover`, with 1 gap (the data lost there is not in this file):"
     assert f"(sample time {gap_ns / 1e9:.3f} s to the end)" in lines[2]
     assert json.loads(htv("inspect", path, "--json").stdout)["recovery_gaps"][0]["before_sample_ns"] == gap_ns
+
+
+def test_a_window_beyond_the_data_of_a_recovered_log_says_where_the_data_ends(recovered):
+    path, _ = recovered
+    done = htv("identify", path, "--window", "8", "30")
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    assert "is not within the ride's data" in done.stderr and "; data ends at " in done.stderr
