@@ -396,12 +396,19 @@ def data_ends(ride: LoggedRide) -> dict | None:
     :func:`load_ride` loads and :mod:`replay.identify` and :mod:`replay.tune` use — in
     ride time (since the first cycle, the time they work in) [s]: ``data_ends_s`` (the
     last cycle plus one period), ``gaps`` ([start_s, end_s or None for the end of the
-    log] each), ``later_stretches`` (not used) and a ``text`` saying so; None for a log
-    without gaps."""
-    if not ride.gaps:
-        return None
+    log] each), ``later_stretches`` (not used) and a ``text`` saying so.  A log that
+    stops early without being recovered (``truncated_at``) ends where it stops; None for
+    a complete log without gaps."""
     t0 = ride.samples[0].t_ns
     end_s = (ride.samples[-1].t_ns - t0) / 1e9 + 1.0 / ride.config.rate_hz
+    if not ride.gaps:
+        t = ride.truncated_at
+        if t is None:
+            return None
+        stop = None if t.log_time_ns is None else (t.log_time_ns - t.offset_ns - t0) / 1e9
+        return {"data_ends_s": end_s, "gaps": [[stop, None]], "later_stretches": None,
+                "text": f"data ends at {end_s:.3f} s (the log stops being readable there, at byte {t.offset}: "
+                        f"{t.reason}; `htv log recover` keeps every intact chunk after it)"}
     gaps = [[None if g.before_sample_ns is None else (g.before_sample_ns - t0) / 1e9,
              None if g.after_sample_ns is None else (g.after_sample_ns - t0) / 1e9] for g in ride.gaps]
     later = len(ride.stretches) - 1

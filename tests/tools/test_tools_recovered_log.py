@@ -62,3 +62,14 @@ def test_a_window_beyond_the_data_of_a_recovered_log_says_where_the_data_ends(re
     done = htv("identify", path, "--window", "8", "30")
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
     assert "is not within the ride's data" in done.stderr and "; data ends at " in done.stderr
+
+
+def test_identify_on_a_log_cut_short_and_not_recovered_says_where_the_data_ends(excited_ride_log, tmp_path):
+    data = excited_ride_log.read_bytes()
+    (tmp_path / "half.mcap").write_bytes(data[:len(data) // 2])
+    done = htv("identify", tmp_path / "half.mcap", "--json")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    ends = out["data_ends"]
+    assert out["window_s"] == [8.0, pytest.approx(ends["data_ends_s"])] and 8.0 < ends["data_ends_s"] < 30.0
+    assert "the log stops being readable there, at byte" in ends["text"] and "htv log recover" in ends["text"]
