@@ -46,7 +46,8 @@ def test_tune_on_a_recovered_log_says_where_the_data_ends(recovered, tmp_path):
     text = doc["data_ends"]["text"]
     assert text.startswith("data ends at ") and f"  {text}" in done.stdout.splitlines()
     assert text in (tmp_path / "report" / "tune.md").read_text()
-    assert doc["window_steps"] == pytest.approx((doc["data_ends"]["data_ends_s"] - 8.0) * 200.0, abs=1)
+    # the window holds the cycles from 8 s to where the data ends, the cycle at either end in or out
+    assert abs(doc["window_steps"] - (doc["data_ends"]["data_ends_s"] - 8.0) * 200.0) < 2.0
 
 
 def test_inspect_lists_the_gaps_of_a_recovered_log_in_sample_time(recovered):
