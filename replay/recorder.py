@@ -222,7 +222,10 @@ class Recorder:
     priority.  :meth:`close` gives the writer the normal priority to finish the file.
     ``lossless`` makes a full ring wait for the writer instead of shedding or dropping — for rides
     in simulated time (``htv ride --fast``), which outrun any writer and must still
-    leave a log that replays cycle for cycle; never on a vehicle.
+    leave a log that replays cycle for cycle; never on a vehicle.  ``live`` = (host, port)
+    makes the writer serve every message it writes over the Foxglove WebSocket protocol
+    as well (:class:`replay.live.LiveServer`, on the writer's CPU time: the control thread
+    does nothing more); the port it serves is :attr:`live_port`.
 
     Every error a caller can cause before the ride — a directory, an existing file
     without ``force``, an unwritable path, a disk that takes no header — raises
@@ -232,7 +235,7 @@ class Recorder:
     """
 
     def __init__(self, path, metadata: dict, queue_size: int = DEFAULT_QUEUE_SIZE, force: bool = False,
-                 background: bool = True, lossless: bool = False) -> None:
+                 background: bool = True, lossless: bool = False, live: tuple[str, int] | None = None) -> None:
         if isinstance(queue_size, bool) or not isinstance(queue_size, int) or queue_size < 1:
             raise ConfigError(f"recorder queue_size must be a whole number of cycles >= 1, got {queue_size!r}")
         self.path = Path(path)
@@ -283,7 +286,7 @@ class Recorder:
         #: the writer process's id
         self.writer_pid = self._proc.pid
         self._status_fd = self._proc.stdout.fileno()
-        setup = json.dumps({"metadata": records}).encode()
+        setup = json.dumps({"metadata": records, "live": list(live) if live else None}).encode()
         try:
             self._proc.stdin.write(struct.pack("<I", len(setup)) + setup)
             self._proc.stdin.flush()
@@ -291,9 +294,14 @@ class Recorder:
         except (OSError, LogFormatError) as err:
             self._abort(created)
             raise ConfigError(f"cannot write ride log {self.path}: {err}") from None
+        if ready.get("state") == "live failed":
+            self._abort(created)
+            raise ConfigError(ready.get("last_error"))
         if ready.get("state") != "ready":
             self._abort(created)
             raise ConfigError(f"cannot write ride log {self.path}: {ready.get('last_error') or 'writer failed'}")
+        #: the port the live view is served on (None without ``live``)
+        self.live_port: int | None = ready.get("live_port")
         os.set_blocking(self._status_fd, False)
         #: capacity of the ring to the writer [bytes]
         self.queue_bytes = self._ring.nbytes
@@ -677,6 +685,8 @@ class _LogWriter:
     def __init__(self, fd: int, metadata: dict[str, dict[str, str]]) -> None:
         from mcap.writer import CompressionType, Writer
 
+        #: the live view every message also goes to (:class:`replay.live.LiveServer`), or None
+        self.live = None
         self.sink = _FileSink(fd)
         self.mcap = Writer(self.sink, compression=CompressionType.ZSTD, index_types=lf.INDEX_TYPES)
         self.mcap.start(profile=lf.PROFILE, library=f"htv {metadata[lf.META_FORMAT]['htv']}")
@@ -715,8 +725,11 @@ class _LogWriter:
             self.log_time_offset_ns = int(clock["log_time_offset_ns"])
             self.mcap.add_metadata(lf.META_CLOCK, clock)
         log_time = t_ns + self.log_time_offset_ns
-        self.mcap.add_message(channel, log_time, lf.encode_message(message), log_time, sequence & 0xFFFFFFFF)
+        data = lf.encode_message(message)
+        self.mcap.add_message(channel, log_time, data, log_time, sequence & 0xFFFFFFFF)
         self.messages += 1
+        if self.live is not None:
+            self.live.send(topic, data, log_time)
 
     def event(self, t_ns: int, level: lf.LogLevel, message: str, name: str = "recorder") -> None:
         self.add(lf.TOPIC_EVENTS, t_ns, {"timestamp": lf.foxglove_time(t_ns), "level": int(level), "message": message,
@@ -786,9 +799,9 @@ class _LogWriter:
         self.sink.flush()
         self.sink.fsync()
 
-    def status(self, state: str) -> bytes:
+    def status(self, state: str, **more) -> bytes:
         return (json.dumps({"state": state, "errors": self.sink.errors, "last_error": self.sink.last_error,
-                            "messages": self.messages}) + "\n").encode()
+                            "messages": self.messages, **more}) + "\n").encode()
 
 
 def _split(buffer: bytearray, pos: int, lengths: tuple[int, ...]) -> list[str]:
@@ -833,12 +846,22 @@ def serve_writer(fd: int, background: bool, ring_fd: int, ring_slots: int) -> in
     if log.sink.errors:
         os.write(1, log.status("failed"))
         return 1
-    os.write(1, log.status("ready"))
-    if background:  # from now on, only CPU time nothing else wants
+    if background:  # from now on, only CPU time nothing else wants (the live server's threads inherit it)
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
         except (AttributeError, OSError):  # not Linux
             os.nice(19)
+    live = {}
+    if setup.get("live"):
+        from replay.live import LiveServer
+
+        try:
+            log.live = LiveServer(*setup["live"])
+        except ConfigError as err:
+            os.write(1, log.status("live failed", last_error=str(err)))
+            return 1
+        live = {"live_port": log.live.port}
+    os.write(1, log.status("ready", **live))
     os.set_blocking(1, False)
     os.set_blocking(0, False)
     ring = SlotRing(ring_fd, ring_slots)
@@ -879,6 +902,8 @@ def serve_writer(fd: int, background: bool, ring_fd: int, ring_slots: int) -> in
         except (AttributeError, OSError):
             pass
     log.finish()
+    if log.live is not None:
+        log.live.stop()
     os.set_blocking(1, True)
     _write_status(log.status("closed"))
     return 0

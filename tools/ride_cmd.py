@@ -73,6 +73,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "is lost: go on riding (default) or stop safely")
     p.add_argument("--status", action=argparse.BooleanOptionalAction, default=None,
                    help="show a status line on stderr while riding (default: when stderr is a terminal)")
+    p.add_argument("--live", metavar="[HOST:]PORT",
+                   help="also serve the ride over the Foxglove WebSocket protocol, read-only, from the log writer "
+                        "(needs --out); HOST defaults to 127.0.0.1, PORT 0 lets the system pick")
+    p.add_argument("--live-public", action="store_true",
+                   help="allow --live on an address other than loopback (open to every machine that reaches it)")
     p.add_argument("--excite", action="store_true",
                    help="identification ride: add a known band-limited torque to the commands (see htv identify)")
     p.add_argument("--excite-torque", type=number(0.0, 1000.0, unit="N*m"), nargs=2, metavar=("PITCH", "YAW"),
@@ -158,7 +163,25 @@ def _status_writer(text: str) -> None:
     sys.stderr.flush()
 
 
+def live_address(args: argparse.Namespace) -> tuple[str, int] | None:
+    """The (host, port) of --live (validated, its warning printed), or None."""
+    if args.live is None:
+        if args.live_public:
+            raise ConfigError("--live-public needs --live")
+        return None
+    from replay.live import check_address, parse_address
+
+    host, port = parse_address(args.live)
+    warning = check_address(host, args.live_public)
+    if warning:
+        print(f"htv {args.command}: {warning}", file=sys.stderr)
+    return host, port
+
+
 def run(args: argparse.Namespace) -> int:
+    live = live_address(args)
+    if live is not None and not args.out:
+        raise ConfigError("--live needs --out: the live view is served by the log writer")
     check_outputs([Output("--out", args.out)],
                   [("the --config file", args.config), ("the --rider file", rider_file(args))], args.force)
     config = controller_config(args)
@@ -173,7 +196,10 @@ def run(args: argparse.Namespace) -> int:
             recorder = Recorder(args.out, {"config": config, "devices": pipeline.devices,
                                            "scenario": scenario_description(args, config),
                                            **({"excitation": excite} if excite else {})}, force=args.force,
-                                lossless=args.fast)  # simulated time may wait for the disk; a vehicle never
+                                lossless=args.fast,  # simulated time may wait for the disk; a vehicle never
+                                live=live)
+            if live is not None:
+                print(f"htv ride: live view on ws://{live[0]}:{recorder.live_port}", file=sys.stderr, flush=True)
             if isinstance(hal, SimHal):   # the simulator's truth on its own channel, /htv/truth
                 hal.vehicle.on_sample = recorder.record_truth
         loop = RideLoop(hal, pipeline, recorder, _status_writer if show_status else None,
@@ -194,6 +220,8 @@ def run(args: argparse.Namespace) -> int:
     if recorder is not None:
         summary["log"] = {"path": args.out, "drops": recorder.drops, "errors": recorder.errors,
                           "messages": recorder.messages_written}
+        if live is not None:
+            summary["live"] = {"host": live[0], "port": recorder.live_port}
     if args.json:
         print(json.dumps(summary))
     else:
