@@ -35,6 +35,11 @@ DEFAULT_HOST = "127.0.0.1"
 CLIENT_BACKLOG = 8192
 #: the server's name in the client's connection info
 SERVER_NAME = "htv"
+#: ``htv play`` starts this long after a client's first subscription, so that the rest of
+#: its subscriptions (a layout's panels subscribe one after another) see the log's start [s]
+START_DELAY_S = 0.5
+#: how long the port stays open after the last message, so that clients get it [s]
+LINGER_S = 0.5
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -117,7 +122,8 @@ class LiveServer:
         self.log_channel(topic).log(data, log_time=log_time_ns)
 
     def stop(self) -> None:
-        """Close the port (idempotent)."""
+        """Close the port, :data:`LINGER_S` after the last message was handed over (idempotent)."""
+        time.sleep(LINGER_S)
         self.server.stop()
 
 
@@ -133,6 +139,7 @@ class _Controls:
         self.speed = speed
         self.seek_ns: int | None = None
         self.request_id: str | None = None
+        self.subscribed = threading.Event()
 
     def listener(self):
         from foxglove.websocket import PlaybackCommand, ServerListener
@@ -140,6 +147,9 @@ class _Controls:
         controls = self
 
         class _Listener(ServerListener):
+            def on_subscribe(self, client, channel):
+                controls.subscribed.set()
+
             def on_playback_control_request(self, request):
                 with controls.lock:
                     controls.playing = request.playback_command == PlaybackCommand.Play
@@ -157,8 +167,9 @@ class _Controls:
 def play(path, host: str, port: int, speed: float, on_ready=None, stop: threading.Event | None = None) -> dict:
     """Stream the MCAP log ``path`` (a ride or a what-if log: its own channels and schemas)
     over a :class:`LiveServer` on ``host``:``port`` at ``speed`` times its own pace, with
-    the protocol's playback controls (play, pause, speed, seek) for a client.  Ends at the
-    end of the log, or when ``stop`` is set.  ``on_ready(server)`` is called once the port
+    the protocol's playback controls (play, pause, speed, seek) for a client.  Playing
+    starts :data:`START_DELAY_S` after a client's first subscription and ends at the end
+    of the log, or when ``stop`` is set.  ``on_ready(server)`` is called once the port
     is open.  Returns ``{"port", "messages": {topic: sent}, "seeks"}``.  Raises
     :class:`~htv_ctrl.errors.LogFormatError` for a log without a summary (see
     ``htv log recover``) and :class:`~htv_ctrl.errors.ConfigError` for the port."""
@@ -166,10 +177,11 @@ def play(path, host: str, port: int, speed: float, on_ready=None, stop: threadin
     from mcap.reader import make_reader
 
     from htv_ctrl.errors import LogFormatError
+    from replay.logreader import open_file
 
     stop = stop or threading.Event()
     controls = _Controls(speed)
-    with open(path, "rb") as f:
+    with open_file(path) as f:
         reader = make_reader(f)
         try:
             summary = reader.get_summary()
@@ -189,6 +201,10 @@ def play(path, host: str, port: int, speed: float, on_ready=None, stop: threadin
                                schema.data if schema else b"", channel.message_encoding)
             if on_ready is not None:
                 on_ready(server)
+            while not controls.subscribed.wait(0.1):
+                if stop.is_set():
+                    return {"port": server.port, "messages": sent, "seeks": seeks}
+            stop.wait(START_DELAY_S)
 
             def state(status, now_ns: int, did_seek: bool = False) -> None:
                 with controls.lock:

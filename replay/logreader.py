@@ -80,7 +80,9 @@ class LogMessage:
     data: dict
 
 
-def _open_file(path: Path):
+def open_file(path: Path):
+    """The ride log ``path`` opened for binary reading, its MCAP magic checked; raises
+    :class:`~htv_ctrl.errors.LogFormatError` with one line when it cannot be."""
     try:
         f = open(path, "rb")
     except OSError as err:
@@ -460,7 +462,7 @@ class RideLog:
         a missing or non-MCAP file, a newer format version, missing channels or missing
         metadata."""
         path = Path(path)
-        with _open_file(path) as f:
+        with open_file(path) as f:
             opened = cls._from_summary(path, f)
             if opened is not None:
                 return opened
@@ -570,7 +572,7 @@ class RideLog:
         is met, as (:class:`Truncation`, offset where reading resumed [byte])."""
         topic_of = self._topic_of
         ids = None if topics is None else self._channel_ids(topics)
-        with _open_file(self.path) as f:
+        with open_file(self.path) as f:
             scan = _Scan(f, resync=damage is not None)
             if damage is not None:
                 scan.damage = damage
@@ -592,7 +594,7 @@ class RideLog:
         when the indexes do not serve, one scan of the file, which stops at the first
         unreadable record and sets :attr:`truncated_at`, as :meth:`raw_messages` does."""
         ids = self._channel_ids(topics)
-        with _open_file(self.path) as f:
+        with open_file(self.path) as f:
             try:
                 if self.truncated_at is not None:
                     raise _IndexUnusable("the file is damaged")

@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "inspect": "tools.inspect_cmd",
     "log": "tools.log_cmd",
     "ride": "tools.ride_cmd",
+    "play": "tools.play_cmd",
     "sim-device": "tools.sim_device_cmd",
     "bench": "tools.bench_cmd",
     "replay": "tools.replay_cmd",
