@@ -3,9 +3,10 @@
 sim — the simulated vehicle's speed: simulated seconds per wall second at its plant
 rate, with no controller in the loop.
 loop — the real-time loop on the in-process simulated vehicle, paced to the wall clock,
-with recording on: latency from sample arrival to PWM written (against 10 % of T), the
-recorder's cost on the control thread, overruns and drops per channel; optionally with the
-log writer stopped (SIGSTOP) for a while mid-run and busy processes beside the loop.
+with recording on (with --live also served live): latency from sample arrival to PWM
+written (against 10 % of T), the recorder's cost on the control thread, overruns and
+drops per channel; optionally with the log writer stopped (SIGSTOP) for a while mid-run
+and busy processes beside the loop.
 replay — ``htv replay --check`` of a 10-minute 200 Hz simulated log (made once and kept,
 or --log), end to end and split into load, rerun and compare, as a multiple of real
 time; and the vectorised candidates' throughput (:mod:`replay.bench`).
@@ -60,6 +61,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                            "(SIGCONT); shorter than the run")
     loop.add_argument("--load", type=count(0, LOAD_MAX), default=0, metavar="N",
                       help="N busy processes beside the loop for the whole run (default 0)")
+    loop.add_argument("--live", metavar="[HOST:]PORT",
+                      help="serve the run live from the log writer as htv ride --live does (loopback only), to "
+                           "measure its cost with clients attached")
     loop.add_argument("--json", action="store_true", help="print one JSON object")
     rep = sub.add_parser("replay", help="htv replay --check speed, as a multiple of real time",
                          description="htv replay --check of a 10-minute 200 Hz simulated log (made once and kept, "
@@ -140,6 +144,13 @@ def run_loop(args: argparse.Namespace) -> int:
     if args.stall_writer is not None and args.stall_writer >= run_s:
         raise ConfigError(f"--stall-writer {args.stall_writer:g} s must be shorter than the run "
                           f"({run_s:g} s: --cycles / --rate)")
+    live = None
+    if args.live is not None:
+        from replay.live import is_loopback, parse_address
+
+        live = parse_address(args.live)
+        if not is_loopback(live[0]):
+            raise ConfigError(f"--live {live[0]}: bench loop serves on loopback only")
     config = ControllerConfig().with_settings([f"rate_hz={args.rate}"])
     pipeline = Pipeline(config)
     load = []
@@ -147,7 +158,11 @@ def run_loop(args: argparse.Namespace) -> int:
         path = args.out or os.path.join(tmp, "bench.mcap")
         with open_hal("sim:stand", rate_hz=config.rate_hz, paced=True, wait=args.wait) as hal:
             recorder = Recorder(path, {"config": config, "devices": pipeline.devices,
-                                       "scenario": {"backend": "sim", "bench": "loop"}}, force=args.force)
+                                       "scenario": {"backend": "sim", "bench": "loop"}}, force=args.force,
+                                live=live)
+            if live is not None:
+                print(f"htv bench loop: live view on ws://{live[0]}:{recorder.live_port}", file=sys.stderr,
+                      flush=True)
             stall = None
             if args.stall_writer is not None:
                 stalled = max(1, round(args.stall_writer * config.rate_hz))
@@ -172,14 +187,15 @@ def run_loop(args: argparse.Namespace) -> int:
               "overruns": summary["overruns"], "drops": summary["drops"], "drops_by_channel": lost,
               "log_errors": summary["log_errors"], "ring_bytes": recorder.queue_bytes,
               "ring_peak": recorder.ring_peak, "close_s": close_s,
-              "log_bytes": size, "log_bytes_per_minute": size / (summary["cycles"] / config.rate_hz) * 60.0}
+              "live_port": recorder.live_port, "log_bytes": size, "log_bytes_per_minute": size / (summary["cycles"] / config.rate_hz) * 60.0}
     if args.json:
         print(json.dumps(result))
     else:
         lat = result["latency_us"]
         stalled = f", writer stopped for {args.stall_writer:g} s" if args.stall_writer else ""
+        served = f", served live on port {recorder.live_port}" if live else ""
         print(f"{result['cycles']} cycles at {result['rate_hz']:.0f} Hz ({args.wait} between samples{stalled}, "
-              f"{args.load} busy processes), deadline {result['deadline_us']:.0f} us")
+              f"{args.load} busy processes{served}), deadline {result['deadline_us']:.0f} us")
         print(f"latency sample -> PWM: p50 {lat['p50']:.1f} us, p99 {lat['p99']:.1f} us, "
               f"p99.9 {lat['p999']:.1f} us, max {lat['max']:.1f} us")
         print(f"recorder on the control thread: mean {result['recorder_us']['mean']:.1f} us, "

@@ -21,3 +21,13 @@ def test_a_stalled_writer_and_a_loaded_machine_lose_nothing_and_are_reported_per
     words = htv("bench", "loop", "--cycles", "200", "--load", "2")
     assert words.returncode == 0, words.stderr
     assert "2 busy processes" in words.stdout and "drops 0 on every channel" in words.stdout
+
+
+def test_live_serves_the_run_and_refuses_other_addresses(tmp_path):
+    proc = htv("bench", "loop", "--cycles", "200", "--live", "0", "--json")
+    assert proc.returncode == 0, proc.stderr
+    port = json.loads(proc.stdout)["live_port"]
+    assert port > 0 and f"live view on ws://127.0.0.1:{port}" in proc.stderr
+    assert json.loads(htv("bench", "loop", "--cycles", "100", "--json").stdout)["live_port"] is None
+    public = htv("bench", "loop", "--cycles", "100", "--live", "0.0.0.0:0")
+    assert public.returncode == 2 and "loopback only" in public.stderr
