@@ -47,9 +47,17 @@ def parse_address(text: str) -> tuple[str, int]:
     0–65535 (0: the system picks one).  Raises :class:`~htv_ctrl.errors.ConfigError`."""
     host, sep, port = str(text).rpartition(":")
     host = host.strip("[]") if sep else DEFAULT_HOST
-    if not port.isdigit() or not 0 <= int(port) <= 65535 or (sep and not host):
-        raise ConfigError(f"--live takes [HOST:]PORT with PORT 0..65535, got {text!r}")
+    if not port.isdigit() or not 0 <= int(port) <= 65535 or (sep and not host) \
+            or (":" in host and not _is_ipv6(host)):
+        raise ConfigError(f"--live takes [HOST:]PORT with PORT 0..65535 (an IPv6 HOST in brackets), got {text!r}")
     return host, int(port)
+
+
+def _is_ipv6(host: str) -> bool:
+    try:
+        return isinstance(ipaddress.ip_address(host), ipaddress.IPv6Address)
+    except ValueError:
+        return False
 
 
 def is_loopback(host: str) -> bool:

@@ -1,0 +1,62 @@
+"""replay.live: the --live address rules, and the Foxglove layout kept in docs/ names only
+real fields of the log's channels."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from htv_ctrl.errors import ConfigError
+from replay import logformat as lf
+from replay.live import DEFAULT_HOST, check_address, parse_address
+
+LAYOUT = Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json"
+
+
+@pytest.mark.parametrize("text, address", [("8765", (DEFAULT_HOST, 8765)), ("0", (DEFAULT_HOST, 0)),
+                                           ("localhost:9000", ("localhost", 9000)), ("[::1]:80", ("::1", 80)),
+                                           ("0.0.0.0:8765", ("0.0.0.0", 8765))])
+def test_addresses(text, address):
+    assert parse_address(text) == address
+
+
+@pytest.mark.parametrize("text", ["", "x", "65536", ":80", "host:", "host:-1", "1.2.3.4:8765:9", "::1"])
+def test_bad_addresses(text):
+    with pytest.raises(ConfigError, match=r"\[HOST:\]PORT"):
+        parse_address(text)
+
+
+def test_only_loopback_without_public():
+    for host in ("127.0.0.1", "127.1.2.3", "::1", "localhost"):
+        assert check_address(host, False) is None
+    for host in ("0.0.0.0", "192.168.1.5", "::", "vehicle.local"):
+        with pytest.raises(ConfigError, match="--live-public"):
+            check_address(host, False)
+        assert "warning" in check_address(host, True)
+
+
+def _field(schema: dict, path: list[str]) -> dict:
+    for name in path:
+        schema = schema["properties"][name]
+    return schema
+
+
+def _leaves(node) -> list[str]:
+    return [node] if isinstance(node, str) else _leaves(node["first"]) + _leaves(node["second"])
+
+
+def test_the_layout_names_real_fields_and_shows_every_panel():
+    layout = json.loads(LAYOUT.read_text())
+    panels = layout["configById"]
+    assert sorted(_leaves(layout["layout"])) == sorted(panels)
+    kinds = {panel_id.split("!")[0] for panel_id in panels}
+    assert kinds == {"Plot", "StateTransitions", "RosOut"}
+    paths = [series["value"] for config in panels.values() for series in config.get("paths", [])]
+    for path in paths:
+        topic, *fields = path.split(".")
+        assert _field(lf.CHANNEL_BY_TOPIC[topic].schema, fields)["type"] in ("number", "string"), path
+    for wanted in ("/htv/estimate.theta", "/htv/estimate.delta", "/htv/regulator.pitch.kp_hat",
+                   "/htv/regulator.yaw.kd_hat", "/htv/command.duty_left", "/htv/supervisor.mode"):
+        assert wanted in paths
+    (log_panel,) = [c for k, c in panels.items() if k.startswith("RosOut!")]
+    assert lf.CHANNEL_BY_TOPIC[log_panel["topicToRender"]].schema_name == "foxglove.Log"
