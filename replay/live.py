@@ -84,20 +84,20 @@ def check_address(host: str, public: bool) -> str | None:
 
 class LiveServer:
     """A Foxglove WebSocket server on ``host``:``port`` with its own SDK context (no other
-    code's channels reach it).  ``playback_range`` (first, last log time [ns]) and
-    ``listener`` (a ``foxglove.websocket.ServerListener``) are for playing a log back;
-    without them the server only sends.  Raises :class:`~htv_ctrl.errors.ConfigError`
+    code's channels reach it).  ``playback_range`` (first, last log time [ns]),
+    ``listener`` (a ``foxglove.websocket.ServerListener``) and ``capabilities`` (the Time
+    capability) are for playing a log back; without them the server only sends.  Raises :class:`~htv_ctrl.errors.ConfigError`
     when the port cannot be served."""
 
     def __init__(self, host: str, port: int, playback_range: tuple[int, int] | None = None,
-                 listener=None) -> None:
+                 listener=None, capabilities: list | None = None) -> None:
         import foxglove
 
         self._foxglove = foxglove
         self._context = foxglove.Context()
         try:
             self.server = foxglove.start_server(
-                name=SERVER_NAME, host=host, port=port, capabilities=[], server_listener=listener,
+                name=SERVER_NAME, host=host, port=port, capabilities=capabilities or [], server_listener=listener,
                 context=self._context, playback_time_range=playback_range, message_backlog_size=CLIENT_BACKLOG)
         except Exception as err:  # the SDK raises its own (Rust) error type
             raise ConfigError(f"cannot serve the live view on {host}:{port}: {err}") from None
@@ -136,21 +136,43 @@ class LiveServer:
 
 
 # -- htv play ------------------------------------------------------------------------------
-class _Controls:
-    """The playback state a client's playback controls set (a ServerListener's calls come
-    from the SDK's threads): playing or paused, speed, a pending seek."""
+class Controls:
+    """The playback state of ``htv play`` that a client's playback controls set (the SDK
+    calls its listener from its own threads): playing or paused, the speed, a pending
+    seek, and the log time reached, within the log's ``first`` … ``last`` log times [ns]."""
 
-    def __init__(self, speed: float) -> None:
+    def __init__(self, speed: float, first: int, last: int) -> None:
         self.lock = threading.Lock()
+        #: set by every request; the player clears it when it has taken the request in
         self.changed = threading.Event()
+        #: set by a client's first subscription
+        self.subscribed = threading.Event()
         self.playing = True
         self.speed = speed
+        self.first, self.last = first, last
         self.seek_ns: int | None = None
-        self.request_id: str | None = None
-        self.subscribed = threading.Event()
+        #: log time of the last message sent [ns]
+        self.position = first
+
+    def request(self, play: bool, speed: float | None, seek_ns: int | None) -> tuple[bool, int, float, bool]:
+        """A client's request: ``play`` or pause, the ``speed`` (ignored unless > 0), a seek
+        to ``seek_ns`` [ns, clamped to the log] or None; the state to answer with:
+        (playing, position [ns], speed, whether it seeks)."""
+        with self.lock:
+            self.playing = bool(play)
+            if speed is not None and speed > 0:
+                self.speed = float(speed)
+            if seek_ns is not None:
+                self.seek_ns = min(max(int(seek_ns), self.first), self.last)
+            answer = (self.playing, self.position if seek_ns is None else self.seek_ns, self.speed,
+                      seek_ns is not None)
+        self.changed.set()
+        return answer
 
     def listener(self):
-        from foxglove.websocket import PlaybackCommand, ServerListener
+        """The ServerListener that passes a client's subscriptions and playback control
+        requests on to these controls."""
+        from foxglove.websocket import PlaybackCommand, PlaybackState, PlaybackStatus, ServerListener
 
         controls = self
 
@@ -159,105 +181,109 @@ class _Controls:
                 controls.subscribed.set()
 
             def on_playback_control_request(self, request):
-                with controls.lock:
-                    controls.playing = request.playback_command == PlaybackCommand.Play
-                    if request.playback_speed and request.playback_speed > 0:
-                        controls.speed = float(request.playback_speed)
-                    if request.seek_time is not None:
-                        controls.seek_ns = int(request.seek_time)
-                    controls.request_id = request.request_id
-                controls.changed.set()
-                return None  # the state is broadcast by the player
+                playing, position, speed, did_seek = controls.request(
+                    request.playback_command == PlaybackCommand.Play, request.playback_speed, request.seek_time)
+                return PlaybackState(status=PlaybackStatus.Playing if playing else PlaybackStatus.Paused,
+                                     current_time=position, playback_speed=speed, did_seek=did_seek,
+                                     request_id=request.request_id)
 
         return _Listener()
 
 
-def play(path, host: str, port: int, speed: float, on_ready=None, stop: threading.Event | None = None) -> dict:
-    """Stream the MCAP log ``path`` (a ride or a what-if log: its own channels and schemas)
-    over a :class:`LiveServer` on ``host``:``port`` at ``speed`` times its own pace, with
-    the protocol's playback controls (play, pause, speed, seek) for a client.  Playing
-    starts :data:`START_DELAY_S` after a client's first subscription and ends at the end
-    of the log, or when ``stop`` is set.  ``on_ready(server)`` is called once the port
-    is open.  Returns ``{"port", "messages": {topic: sent}, "seeks"}``.  Raises
-    :class:`~htv_ctrl.errors.LogFormatError` for a log without a summary (see
-    ``htv log recover``) and :class:`~htv_ctrl.errors.ConfigError` for the port."""
-    from foxglove.websocket import PlaybackState, PlaybackStatus
-    from mcap.reader import make_reader
+class Player:
+    """``htv play``: the MCAP log ``path`` (a ride or a what-if log: its own channels and
+    schemas) served on ``host``:``port`` (:class:`LiveServer`, the Time and
+    PlaybackControl capabilities) at ``speed`` times its own pace; :attr:`controls` are
+    what a client's playback controls (play, pause, speed, seek) set.  Raises
+    :class:`~htv_ctrl.errors.LogFormatError` for a log without a summary (see ``htv log
+    recover``) and :class:`~htv_ctrl.errors.ConfigError` for the port."""
 
-    from htv_ctrl.errors import LogFormatError
-    from replay.logreader import open_file
+    def __init__(self, path, host: str, port: int, speed: float) -> None:
+        from foxglove import Capability
+        from mcap.reader import make_reader
 
-    stop = stop or threading.Event()
-    controls = _Controls(speed)
-    with open_file(path) as f:
-        reader = make_reader(f)
+        from htv_ctrl.errors import LogFormatError
+        from replay.logreader import open_file
+
+        self._file = open_file(path)
         try:
-            summary = reader.get_summary()
-        except Exception as err:  # mcap raises several kinds for a damaged file
-            raise LogFormatError(f"{path}: not a readable MCAP log: {err}") from None
-        if summary is None or summary.statistics is None:
-            raise LogFormatError(f"{path}: the log has no summary (an interrupted ride?): "
-                                 "run htv log recover on it first")
-        first, last = summary.statistics.message_start_time, summary.statistics.message_end_time
-        server = LiveServer(host, port, playback_range=(first, last), listener=controls.listener())
-        sent: dict[str, int] = {}
-        seeks = 0
-        try:
-            for channel in summary.channels.values():
-                schema = summary.schemas.get(channel.schema_id)
-                server.channel(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
-                               schema.data if schema else b"", channel.message_encoding)
-            if on_ready is not None:
-                on_ready(server)
-            while not controls.subscribed.wait(0.1):
-                if stop.is_set():
-                    return {"port": server.port, "messages": sent, "seeks": seeks}
-            stop.wait(START_DELAY_S)
+            self._reader = make_reader(self._file)
+            try:
+                summary = self._reader.get_summary()
+            except Exception as err:  # mcap raises several kinds for a damaged file
+                raise LogFormatError(f"{path}: not a readable MCAP log: {err}") from None
+            if summary is None or summary.statistics is None:
+                raise LogFormatError(f"{path}: the log has no summary (an interrupted ride?): "
+                                     "run htv log recover on it first")
+            first, last = summary.statistics.message_start_time, summary.statistics.message_end_time
+            self.controls = Controls(speed, first, last)
+            self.live = LiveServer(host, port, playback_range=(first, last), listener=self.controls.listener(),
+                                   capabilities=[Capability.Time])
+        except BaseException:
+            self._file.close()
+            raise
+        for channel in summary.channels.values():
+            schema = summary.schemas.get(channel.schema_id)
+            self.live.channel(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
+                              schema.data if schema else b"", channel.message_encoding)
+        #: messages sent per topic [1]
+        self.sent: dict[str, int] = {}
+        #: seeks done [1]
+        self.seeks = 0
 
-            def state(status, now_ns: int, did_seek: bool = False) -> None:
-                with controls.lock:
-                    request_id, controls.request_id = controls.request_id, None
-                    rate = controls.speed
-                server.server.broadcast_playback_state(PlaybackState(status, now_ns, rate, did_seek, request_id))
+    def run(self, stop: threading.Event | None = None) -> None:
+        """Play: from :data:`START_DELAY_S` after a client's first subscription to the end
+        of the log (or until ``stop`` is set), obeying the controls."""
+        from foxglove.websocket import PlaybackState, PlaybackStatus
 
-            position, did_seek = first, False
-            done_at_position = 0   # messages at log time `position` already sent
-            while not stop.is_set():
-                controls.changed.clear()
-                with controls.lock:
-                    rate, playing = controls.speed, controls.playing
-                if not playing:
-                    state(PlaybackStatus.Paused, position)
-                    controls.changed.wait(0.25)
+        stop = stop or threading.Event()
+        c = self.controls
+        while not c.subscribed.wait(0.1):
+            if stop.is_set():
+                return
+        stop.wait(START_DELAY_S)
+        done_at_position = 0   # messages at log time c.position already sent
+        while not stop.is_set():
+            with c.lock:
+                c.changed.clear()
+                if c.seek_ns is not None:
+                    c.position, c.seek_ns, done_at_position = c.seek_ns, None, 0
+                    self.seeks += 1
+                rate, playing, start = c.speed, c.playing, c.position
+            if not playing:
+                c.changed.wait(0.25)
+                continue
+            anchor_wall, skip, now = time.monotonic(), done_at_position, None
+            for _, channel, message in self._reader.iter_messages(starting_at=start, log_time_order=True):
+                if skip and message.log_time == start:
+                    skip -= 1
                     continue
-                state(PlaybackStatus.Playing, position, did_seek)
-                did_seek = False
-                anchor_wall, anchor_log = time.monotonic(), position
-                interrupted = False
-                skip = done_at_position
-                for schema, channel, message in reader.iter_messages(start_time=position, log_time_order=True):
-                    if skip and message.log_time == position:
-                        skip -= 1
-                        continue
-                    due = anchor_wall + (message.log_time - anchor_log) / 1e9 / rate
-                    while (wait := due - time.monotonic()) > 0 and not controls.changed.is_set() \
-                            and not stop.is_set():
-                        time.sleep(min(wait, 0.05))
-                    if controls.changed.is_set() or stop.is_set():
-                        interrupted = True
-                        break
-                    server.channel(channel.topic, "", "", b"").log(message.data, log_time=message.log_time)
-                    sent[channel.topic] = sent.get(channel.topic, 0) + 1
-                    done_at_position = done_at_position + 1 if message.log_time == position else 1
-                    position = message.log_time
-                if not interrupted:
-                    state(PlaybackStatus.Ended, last)
+                due = anchor_wall + (message.log_time - start) / 1e9 / rate
+                while (wait := due - time.monotonic()) > 0 and not c.changed.is_set() and not stop.is_set():
+                    time.sleep(min(wait, 0.05))
+                if c.changed.is_set() or stop.is_set():
                     break
-                with controls.lock:
-                    if controls.seek_ns is not None:
-                        position, controls.seek_ns, did_seek = min(max(controls.seek_ns, first), last), None, True
-                        done_at_position = 0
-                        seeks += 1
-        finally:
-            server.stop()
-    return {"port": server.port, "messages": sent, "seeks": seeks}
+                if message.log_time != now:
+                    now = message.log_time
+                    self.live.server.broadcast_time(now)
+                self.live.channel(channel.topic, "", "", b"").log(message.data, log_time=message.log_time)
+                self.sent[channel.topic] = self.sent.get(channel.topic, 0) + 1
+                with c.lock:
+                    done_at_position = done_at_position + 1 if message.log_time == c.position else 1
+                    c.position = message.log_time
+            else:  # the end of the log
+                self.live.server.broadcast_playback_state(PlaybackState(
+                    status=PlaybackStatus.Ended, current_time=c.last, playback_speed=rate, did_seek=False,
+                    request_id=None))
+                return
+
+    def close(self) -> None:
+        """Close the port and the log."""
+        self.live.stop()
+        self._file.close()
+
+    def __enter__(self) -> "Player":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

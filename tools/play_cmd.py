@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from replay.live import play
+from replay.live import Player
 from tools.options import number
 from tools.ride_cmd import live_address
 
@@ -34,10 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     host, port = live_address(args)
 
-    def ready(server) -> None:
-        print(f"htv play: live view on ws://{host}:{server.port}; waiting for a client", file=sys.stderr, flush=True)
-
-    result = play(args.log, host, port, args.speed, on_ready=ready)
+    with Player(args.log, host, port, args.speed) as player:
+        print(f"htv play: live view on ws://{host}:{player.live.port}; waiting for a client", file=sys.stderr,
+              flush=True)
+        player.run()
+    result = {"port": player.live.port, "messages": player.sent, "seeks": player.seeks}
     if args.json:
         print(json.dumps(result))
     else:

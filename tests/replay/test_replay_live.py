@@ -1,16 +1,21 @@
-"""replay.live: the --live address rules, and the Foxglove layout kept in docs/ names only
-real fields of the log's channels."""
+"""replay.live: the --live address rules, the player's playback controls (pause, speed,
+seek), and the Foxglove layout kept in docs/ names only real fields of the log's channels."""
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from htv_ctrl.errors import ConfigError
 from replay import logformat as lf
-from replay.live import DEFAULT_HOST, check_address, parse_address
+from replay.live import DEFAULT_HOST, Player, check_address, parse_address
 
-LAYOUT = Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json"
+ROOT = Path(__file__).resolve().parents[2]
+LAYOUT = ROOT / "docs" / "foxglove-layout.json"
+DATA = ROOT / "tests" / "data"
 
 
 @pytest.mark.parametrize("text, address", [("8765", (DEFAULT_HOST, 8765)), ("0", (DEFAULT_HOST, 0)),
@@ -60,3 +65,27 @@ def test_the_layout_names_real_fields_and_shows_every_panel():
         assert wanted in paths
     (log_panel,) = [c for k, c in panels.items() if k.startswith("RosOut!")]
     assert lf.CHANNEL_BY_TOPIC[log_panel["topicToRender"]].schema_name == "foxglove.Log"
+
+
+def test_player_pauses_seeks_and_ends():
+    with Player(DATA / "fmt2-faults.mcap", "127.0.0.1", 0, 4.0) as player:
+        c = player.controls
+        assert c.request(True, None, c.last + 10**12) == (True, c.last, 4.0, True)  # a seek is clamped to the log
+        assert c.request(True, 8.0, c.first) == (True, c.first, 8.0, True)
+        c.subscribed.set()   # as a client's subscription does
+        done = threading.Thread(target=player.run)
+        done.start()
+        time.sleep(1.0)
+        playing, paused_at, speed, did_seek = c.request(False, None, None)
+        assert not playing and not did_seek and speed == 8.0 and c.first < paused_at < c.last
+        time.sleep(0.5)
+        assert c.position == paused_at   # paused: nothing more sent
+        sent_before_seek = dict(player.sent)
+        c.request(True, 50.0, c.first)   # back to the start, faster
+        done.join(30)
+        assert not done.is_alive() and player.seeks == 2
+    with open(DATA / "fmt2-faults.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    in_log = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
+    # the whole log after the second seek, and the part before it played once already
+    assert player.sent == {t: in_log[t] + sent_before_seek.get(t, 0) for t in in_log}

@@ -188,7 +188,7 @@ def test_play_streams_a_log_read_by_a_client(name, tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 0, err
-    assert got["server_info"]["capabilities"] == ["playbackControl"]
+    assert sorted(got["server_info"]["capabilities"]) == ["playbackControl", "time"]
     _check_refused(got)
     log, schemas = _log_messages(path)
     _check_received(got, log, schemas)
