@@ -1,5 +1,6 @@
 """The live view: a ride (or a log played back) served over the Foxglove WebSocket
-protocol (subprotocol ``foxglove.websocket.v1``) with the ``foxglove-sdk`` package.
+protocol with the ``foxglove-sdk`` package (0.30 speaks subprotocol ``foxglove.sdk.v1``,
+the successor of ``foxglove.websocket.v1``, which it no longer accepts).
 
 The channels are the log's: the same topics, schema names and JSON Schemas
 (:mod:`replay.logformat`), JSON messages with the very bytes the log holds, at the
