@@ -10,7 +10,9 @@ rest upright, then disarms; at most --stop-time seconds, then the motors are cut
 Ctrl-C cuts at once), then the log is closed.  The exit status says how the ride ended
 (listed below); a simulated ride's log carries the simulator's truth on /htv/truth.  --excite makes it an identification ride: a known
 band-limited torque is added to the commands (replay.identify.Excitation, recorded in
-the log) so that ``htv identify`` can estimate the plant from the log.
+the log) so that ``htv identify`` can estimate the plant from the log.  --live [HOST:]PORT
+also serves the ride read-only over the Foxglove WebSocket protocol from the log writer
+(loopback unless --live-public; see ``htv play`` for logs).
 """
 
 from __future__ import annotations
