@@ -212,7 +212,8 @@ class Player:
             try:
                 summary = self._reader.get_summary()
             except Exception as err:  # mcap raises several kinds for a damaged file
-                raise LogFormatError(f"{path}: not a readable MCAP log: {err}") from None
+                raise LogFormatError(f"{path}: the log's summary cannot be read ({err}); if the ride was "
+                                     "interrupted, run htv log recover on it first") from None
             if summary is None or summary.statistics is None:
                 raise LogFormatError(f"{path}: the log has no summary (an interrupted ride?): "
                                      "run htv log recover on it first")

@@ -195,3 +195,15 @@ def test_play_streams_a_log_read_by_a_client(name, tmp_path):
     # playing began after the client subscribed: it got every message of the log
     assert {topic: len(m) for topic, m in log.items()} == json.loads(out)["messages"]
     assert sum(len(m) for m in log.values()) == len(got["messages"])
+
+
+def test_play_refuses_what_it_cannot_play(tmp_path):
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes((DATA / "fmt2-faults.mcap").read_bytes()[:100_000])
+    for argv, message in [([str(truncated), "--live", "0"], "htv log recover"),
+                          ([str(tmp_path / "absent.mcap"), "--live", "0"], "cannot open ride log"),
+                          ([str(DATA / "fmt2-faults.mcap"), "--live", "10.0.0.1:8765"], "--live-public"),
+                          ([str(DATA / "fmt2-faults.mcap"), "--live", "0", "--speed", "0"], "--speed")]:
+        done = htv("play", *argv)
+        assert done.returncode == 2 and message in done.stderr, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1
