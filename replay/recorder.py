@@ -729,7 +729,12 @@ class _LogWriter:
         self.mcap.add_message(channel, log_time, data, log_time, sequence & 0xFFFFFFFF)
         self.messages += 1
         if self.live is not None:
-            self.live.send(topic, data, log_time)
+            try:
+                self.live.send(topic, data, log_time)
+            except Exception as err:  # the SDK's own error types: the live view ends, the log goes on
+                live, self.live = self.live, None
+                self.event(t_ns, lf.LogLevel.ERROR, f"live view stopped: {type(err).__name__}: {err}")
+                live.stop()
 
     def event(self, t_ns: int, level: lf.LogLevel, message: str, name: str = "recorder") -> None:
         self.add(lf.TOPIC_EVENTS, t_ns, {"timestamp": lf.foxglove_time(t_ns), "level": int(level), "message": message,

@@ -2,6 +2,7 @@
 seek), and the Foxglove layout kept in docs/ names only real fields of the log's channels."""
 
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -89,3 +90,38 @@ def test_player_pauses_seeks_and_ends():
     in_log = {summary.channels[cid].topic: n for cid, n in summary.statistics.channel_message_counts.items()}
     # the whole log after the second seek, and the part before it played once already
     assert player.sent == {t: in_log[t] + sent_before_seek.get(t, 0) for t in in_log}
+
+
+class _BrokenLive:
+    """A live view whose SDK fails on the second message."""
+
+    def __init__(self):
+        self.sent, self.stopped = 0, False
+
+    def send(self, topic, data, log_time_ns):
+        self.sent += 1
+        if self.sent == 2:
+            raise RuntimeError("socket gone")
+
+    def stop(self):
+        self.stopped = True
+
+
+def test_a_failing_live_view_ends_and_the_log_goes_on(tmp_path):
+    from htv_ctrl.config import ControllerConfig
+    from htv_hw.devices import DeviceSet
+    from replay.recorder import _LogWriter
+
+    path = tmp_path / "log.mcap"
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT)
+    writer = _LogWriter(fd, lf.metadata_records(ControllerConfig(), DeviceSet(), {"backend": "test"}))
+    writer.live = broken = _BrokenLive()
+    for k in range(5):
+        writer.add(lf.TOPIC_SUPERVISOR, k * 1000, {"mode": "RUNNING", "reason": str(k), "flags": 0})
+    writer.finish()
+    os.close(fd)
+    assert broken.sent == 2 and broken.stopped and writer.live is None
+    with open(path, "rb") as f:
+        messages = [(c.topic, json.loads(m.data)) for _, c, m in make_reader(f).iter_messages()]
+    assert [m["reason"] for t, m in messages if t == lf.TOPIC_SUPERVISOR] == ["0", "1", "2", "3", "4"]
+    assert [m["message"] for t, m in messages if t == lf.TOPIC_EVENTS] == ["live view stopped: RuntimeError: socket gone"]

@@ -4,6 +4,7 @@ nothing a client sends is accepted (the ride's log still passes --check)."""
 
 import json
 import re
+import socket
 import subprocess
 import sys
 import time
@@ -172,6 +173,16 @@ def test_live_options_refused(argv, message, tmp_path):
     assert done.returncode == 2
     assert message in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "ride.mcap").exists()
+
+
+def test_a_port_in_use_is_refused_before_the_ride(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        done = htv("ride", "--duration", "1", "--out", str(tmp_path / "ride.mcap"), "--live",
+                   str(taken.getsockname()[1]))
+    assert done.returncode == 2 and "cannot serve the live view" in done.stderr, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "ride.mcap").exists()
 
 
 @pytest.mark.parametrize("name", ["fmt2-faults.mcap", "whatif"])
