@@ -22,6 +22,7 @@ does not keep up loses its own oldest messages, nothing else.
 from __future__ import annotations
 
 import ipaddress
+import logging
 import threading
 import time
 
@@ -94,6 +95,9 @@ class LiveServer:
                  listener=None, capabilities: list | None = None) -> None:
         import foxglove
 
+        # what the SDK says about one client's connection (it logs each refused message of a
+        # hostile client as an ERROR) is that client's business, not the rider's terminal's
+        logging.getLogger("foxglove.websocket.connected_client").setLevel(logging.CRITICAL)
         self._foxglove = foxglove
         self._context = foxglove.Context()
         try:

@@ -125,6 +125,7 @@ def test_live_ride_read_by_a_client_that_tries_to_command(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode in (0, 3), err  # completed, or cut by the short --stop-time
+    assert "unknown channel" not in err  # a client's refused messages stay off the rider's terminal
     summary = json.loads(out)
     assert summary["live"] == {"host": "127.0.0.1", "port": port}
     assert got["subprotocol"] == ws_client.SUBPROTOCOL
