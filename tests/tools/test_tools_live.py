@@ -12,7 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import pytest
-from jsonschema import Draft202012Validator
+from jsonschema.validators import validator_for
 from mcap.reader import make_reader
 
 from replay import logformat as lf
@@ -90,7 +90,8 @@ def _check_received(got: dict, log: dict, schemas: dict) -> None:
         assert channel["encoding"] == "json" and channel["schemaEncoding"] == "jsonschema"
         if channel["topic"] in schemas:
             assert (channel["schemaName"], channel["schema"]) == schemas[channel["topic"]]
-        validators[channel["topic"]] = Draft202012Validator(json.loads(channel["schema"]))
+        schema = json.loads(channel["schema"])
+        validators[channel["topic"]] = validator_for(schema)(schema)  # each schema names its draft
     received = defaultdict(list)
     for topic, log_time, payload in got["messages"]:
         validators[topic].validate(json.loads(payload))
