@@ -297,6 +297,16 @@ class SupervisorConfig:
     shutdown_decel: float = _f(0.5, "rate at which the shutdown ramps the speed limit to zero", "m/s²", gt=0.0)
     shutdown_s: float = _f(10.0, "from the fault to standstill: longer raises an error event", "s", gt=0.0)
     stop_speed: float = _f(0.1, "|speed| below which the vehicle counts as stopped", "m/s", gt=0.0)
+    speed_source: str = _f("encoders", "the speed estimate v̂ of pushback and the stop test: \"encoders\" (the wheel "
+                                       "encoders' spin over ground, R·((ω_rel,L + ω_rel,R)/2 + ω̂P), where valid; the "
+                                       "commands otherwise) or \"commands\" (R·(ω_L + ω_R)/2 of (34)/(35) always, as "
+                                       "before: it reads ~1 m/s high while the drive holds torque on a slope)", "",
+                           legacy="commands", choices=("encoders", "commands"))
+    encoder_frozen_speed: float = _f(0.5, "|v̂| from the commands above which an encoder counter that does not "
+                                          "change for encoder_frozen_s is frozen (a disconnected input): ENCODER "
+                                          "fault, back to the command estimate, riding on", "m/s", gt=0.0)
+    encoder_frozen_s: float = _f(0.5, "how long an encoder counter must stay unchanged while the commands say the "
+                                      "wheels move", "s", gt=0.0, max=10.0)
     stop_pitch: float = _f(math.radians(10.0), "|θ̂| below which a stopped vehicle counts as upright (10°)", "rad",
                            gt=0.0, max=0.5)
     stop_hold_s: float = _f(0.5, "stopped and upright this long before the shutdown disarms", "s", min=0.0)

@@ -49,7 +49,11 @@ class Measurements(NamedTuple):
     that (17) drives to zero); ``battery_v`` [V] (NaN when not measured); the ``*_ok``
     flags are False when the adapter flagged the value implausible; ``gyro_overrange``
     True when the gyro reads beyond its rated range or at its output limit (flagged,
-    but not a disconnect: the true rate is at least the reading — a fall cue)."""
+    but not a disconnect: the true rate is at least the reading — a fall cue);
+    ``wheel_left``, ``wheel_right`` each wheel's spin relative to the chassis from its
+    encoder [rad/s] (+ forward; NaN when there is no valid reading: no encoders, the
+    first sample, a flagged one) and ``wheel_ok`` False when an encoder reading was
+    flagged implausible (a jump; the supervisor's ENCODER test)."""
 
     theta_tilt: float
     omega_gyro: float
@@ -59,6 +63,9 @@ class Measurements(NamedTuple):
     gyro_ok: bool = True
     pot_ok: bool = True
     gyro_overrange: bool = False
+    wheel_left: float = math.nan
+    wheel_right: float = math.nan
+    wheel_ok: bool = True
 
 
 class TiltObserverState(NamedTuple):

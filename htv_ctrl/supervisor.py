@@ -25,8 +25,14 @@ description; in short, the modes:
   stream_lost_periods) and ``FAULT`` (no finite pitch estimate or controller output):
   motors off in the same cycle, latched until re-armed through ``ARMING``.
 
-Pushback: without a wheel-speed sensor the speed is estimated from the controller's
-wheel speed commands of (34)/(35), which the wheels track: v̂ = R·(ω_L + ω_R)/2.  The
+Pushback: the speed v̂ comes from the wheel encoders where the vehicle has them
+(``speed_source = "encoders"``): each wheel's spin relative to the chassis plus the
+chassis pitch rate is its spin over ground, v̂ = R·((ω_rel,L + ω_rel,R)/2 + ω̂P).
+Without encoders (or on an ENCODER fault: a counter frozen while the commands say the
+wheels turn, or an implausible jump) it is estimated from the controller's wheel speed
+commands of (34)/(35): v̂ = R·(ω_L + ω_R)/2 — which the wheels do not track while the
+drive holds torque (the duty's speed term carries it: on a 5° slope the commands read
+about 1 m/s high, so a stop on them ends rolling back).  The
 speed beyond the current limit drives a pitch setpoint θ_ref (PI, rate-limited,
 bounded) that tilts the platform back; the controller regulates θ − θ_ref.  Against
 an open-loop lean (the simulated rider does not lean back) the integral finds the
@@ -99,6 +105,7 @@ class Fault(enum.IntFlag):
     TILT_OUTLIERS = 0x400  # the estimator refused tilt samples for sensor_fault_s in a row: riding on, limited
     DRIVE = 0x800          # the yaw error stayed beyond steer_error_max (a weak motor, a slipping wheel): logged,
                            # riding on — a speed limit or a stop asks the weak drive for more and drops the rider
+    ENCODER = 0x1000       # a wheel encoder frozen or jumping: the speed comes from the commands again, riding on
 
 
 # plain ints and module-level members: IntFlag arithmetic and Enum attribute lookups cost
@@ -106,7 +113,7 @@ class Fault(enum.IntFlag):
 _TILT, _GYRO, _POT, _DISAGREEMENT = int(Fault.TILT), int(Fault.GYRO), int(Fault.POT), int(Fault.DISAGREEMENT)
 _BATTERY_LOW, _BATTERY_EMPTY, _OVERDUE = int(Fault.BATTERY_LOW), int(Fault.BATTERY_EMPTY), int(Fault.SHUTDOWN_OVERDUE)
 _BATTERY_SENSOR, _BROWNOUT, _GYRO_SPIKES = int(Fault.BATTERY_SENSOR), int(Fault.BROWNOUT), int(Fault.GYRO_SPIKES)
-_TILT_OUTLIERS, _DRIVE = int(Fault.TILT_OUTLIERS), int(Fault.DRIVE)
+_TILT_OUTLIERS, _DRIVE, _ENCODER = int(Fault.TILT_OUTLIERS), int(Fault.DRIVE), int(Fault.ENCODER)
 _PITCH_SENSOR = _TILT | _GYRO | _DISAGREEMENT
 _NO_ARMING = _TILT | _GYRO | _POT | _DISAGREEMENT | _BATTERY_EMPTY | _BROWNOUT
 _LIMITING = _BATTERY_LOW | _POT | _BATTERY_SENSOR | _GYRO_SPIKES | _TILT_OUTLIERS   # faults that limit the speed
@@ -167,7 +174,10 @@ class SupervisorState(NamedTuple):
     device status bits of the last sample, the held gyro spikes per second (averaged
     over 1 s), the consecutive tilt samples the estimator refused (``tilt_refused``) and
     the last sample's lateness (``late_periods``), and the consecutive steering cycles
-    with the yaw error beyond ``steer_error_max`` (``steer_error_cycles``)."""
+    with the yaw error beyond ``steer_error_max`` (``steer_error_cycles``); the
+    consecutive riding cycles with an encoder counter unchanged while the commands say
+    its wheel turns (``encoder_frozen``) and with an implausible encoder reading
+    (``encoder_flagged``)."""
 
     mode: Mode = Mode.DISARMED
     mode_cycles: int = 0
@@ -196,12 +206,15 @@ class SupervisorState(NamedTuple):
     tilt_refused: int = 0
     late_periods: int = 0
     steer_error_cycles: int = 0
+    encoder_frozen: int = 0
+    encoder_flagged: int = 0
 
 
 class SupervisorDecision(NamedTuple):
     """One cycle's decision: the ``mode``; the duties [−1, 1] for the H-bridges (always
     finite) and ``brake``; ``engaged`` True when the duties are the controller's; the
-    speed estimate v̂ and the current ``speed_limit`` [m/s]; ``theta_ref`` [rad] and
+    speed estimate v̂ pushback and the stop test used (the encoders' or the commands',
+    module docstring) and the current ``speed_limit`` [m/s]; ``theta_ref`` [rad] and
     ``steer`` for the next cycle; ``events`` raised this cycle."""
 
     mode: Mode
@@ -218,14 +231,15 @@ class SupervisorDecision(NamedTuple):
 
 class Supervisor:
     """The supervisor of one vehicle at ``rate_hz`` [Hz]; ``wheel_radius`` R [m] turns
-    the wheel speed commands into a speed; ``nis_gate`` is the estimator's innovation gate
+    the wheel speeds (encoders' or commands') into a speed; ``nis_gate`` is the estimator's innovation gate
     (tilt samples above it were refused as outliers and do not count in the NIS test; 0:
     none) — :meth:`for_controller` takes all three from the controller's configuration."""
 
     __slots__ = ("config", "nis_gate", "rate_hz", "period_s", "wheel_radius", "_arm_cycles", "_fault_cycles",
                  "_nis_cycles", "_stuck_cycles", "_hold_cycles", "_shutdown_cycles", "_warning_cycles", "_ref_step",
                  "_leak", "_battery_alpha", "_decel_step", "_caps", "_integral_bound", "_fall_cycles",
-                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked", "_spike_decay", "_steer_cycles")
+                 "_nis_alpha", "_tilt_stuck_cycles", "_gyro_unusable", "_masked", "_spike_decay", "_steer_cycles",
+                 "_use_encoders", "_frozen_cycles")
 
     def __init__(self, config: SupervisorConfig, rate_hz: float, wheel_radius: float, nis_gate: float = 0.0) -> None:
         self.config = config
@@ -248,6 +262,8 @@ class Supervisor:
         self._fall_cycles = c.fall_cycles
         self._spike_decay = math.exp(-T)                      # the spike rate's 1 s average, per cycle
         self._steer_cycles = cycles(c.steer_error_s) if c.steer_error_max > 0.0 else 0
+        self._use_encoders = c.speed_source == "encoders"
+        self._frozen_cycles = cycles(c.encoder_frozen_s)
         distrusted = _DISAGREEMENT if c.disagreement_masks_gyro else 0
         self._gyro_unusable = _GYRO | distrusted              # faults for which the controller ignores the gyro
         self._masked = _TILT | _GYRO | _POT | distrusted      # faults that mask a sensor from the controller
@@ -365,9 +381,22 @@ class Supervisor:
             if found:
                 events = (events or []) + found
 
-        speed = self.wheel_radius * 0.5 * (cycle.omega_left + cycle.omega_right)
+        radius = self.wheel_radius
+        speed = radius * 0.5 * (cycle.omega_left + cycle.omega_right)
         if not math.isfinite(speed):
             speed = 0.0
+        if self._use_encoders:
+            encoder_frozen, encoder_flagged, faults, found = self._encoder_health(state, meas, cycle, faults,
+                                                                                  engaged_before)
+            if found is not None:
+                events = (events or []) + [found]
+            if not faults & _ENCODER:
+                # each wheel's spin over ground is its spin relative to the chassis plus the chassis pitch rate
+                measured = radius * (0.5 * (meas.wheel_left + meas.wheel_right) + omega)
+                if measured == measured:     # NaN: no valid reading this cycle (first sample, none, a gap)
+                    speed = measured
+        else:
+            encoder_frozen = encoder_flagged = 0
         in_shutdown = mode == _DEGRADED or mode == _SHUTDOWN
         shutdown_cycles = state.shutdown_cycles + 1 if in_shutdown else 0
         stopped = (mode == _SHUTDOWN and estimate_ok and abs(speed) < c.stop_speed and abs(theta) < c.stop_pitch
@@ -418,11 +447,35 @@ class Supervisor:
         new_state = SupervisorState(target, mode_cycles, tilt_flagged, gyro_flagged, pot_flagged, gyro, gyro_repeats,
                                     nis_high, faults, battery_v, shutdown_cycles, stopped_cycles, limit, integral,
                                     theta_ref, steer, fall_cycles, nis_mean, tilt, tilt_repeats, tilt_motion,
-                                    battery_flagged, status, gyro_spikes, tilt_refused, late, steer_error_cycles)
+                                    battery_flagged, status, gyro_spikes, tilt_refused, late, steer_error_cycles,
+                                    encoder_frozen, encoder_flagged)
         return new_state, SupervisorDecision(target, duty_l, duty_r, brake, engaged, speed, limit, theta_ref, steer,
                                              tuple(events) if events else _NO_EVENTS)
 
     # -- pieces ----------------------------------------------------------------------
+    def _encoder_health(self, state: SupervisorState, meas: Measurements, cycle: CycleOutput, faults: int,
+                        engaged: bool) -> tuple[int, int, int, SupervisorEvent | None]:
+        """(encoder_frozen, encoder_flagged, faults, the ENCODER fault's event or None).
+        A counter that does not change (a relative spin of exactly 0) while riding with
+        its wheel's command beyond encoder_frozen_speed, for encoder_frozen_s, is frozen
+        (a disconnected quadrature input counts no edges); an implausible reading for
+        sensor_fault_s is a jump.  Either latches ENCODER: the speed comes from the
+        commands again, a warning, riding on (a person stands on the vehicle)."""
+        c = self.config
+        threshold = c.encoder_frozen_speed / self.wheel_radius
+        still = engaged and ((meas.wheel_left == 0.0 and abs(cycle.omega_left) > threshold)
+                             or (meas.wheel_right == 0.0 and abs(cycle.omega_right) > threshold))
+        frozen = min(state.encoder_frozen + 1, self._frozen_cycles) if still else 0
+        flagged = 0 if meas.wheel_ok else min(state.encoder_flagged + 1, self._fault_cycles)
+        if faults & _ENCODER or (frozen < self._frozen_cycles and flagged < self._fault_cycles):
+            return frozen, flagged, faults, None
+        side = ("left" if meas.wheel_left == 0.0 else "right") if frozen == self._frozen_cycles else ""
+        why = (f"{side} encoder counter frozen for {c.encoder_frozen_s:g} s while its wheel is commanded beyond "
+               f"{c.encoder_frozen_speed:g} m/s" if side
+               else f"encoder reading implausible for {c.sensor_fault_s:g} s (a jump)")
+        return frozen, flagged, faults | _ENCODER, SupervisorEvent(
+            Level.WARNING, "encoder_fault", f"{why}: speed from the wheel speed commands again, riding on")
+
     def _new_faults(self, faults: int, tilt_flagged: int, gyro_flagged: int, pot_flagged: int, gyro: float,
                     gyro_repeats: int, nis_high: int, nis: float, battery_v: float, tilt: float, tilt_stuck: bool,
                     tilt_motion: float, battery_flagged: int, status: int, spiking: bool, tilt_refused: bool,

@@ -33,7 +33,10 @@ class Sample(NamedTuple):
 
     ``t_ns`` microcontroller timestamp [ns]; ``seq`` frame sequence number (uint16,
     wraps); ``gyro``, ``tilt``, ``pot``, ``battery`` raw ADC counts (``battery`` is -1
-    where the vehicle does not measure it); ``status`` a :class:`Status` bit set.
+    where the vehicle does not measure it); ``status`` a :class:`Status` bit set;
+    ``wheel_left``, ``wheel_right`` the wheel encoders' free-running counters (uint16,
+    wrap; each motor's angle relative to the chassis, latched with the ADC frame,
+    :mod:`htv_hw.devices.encoder`), -1 where the vehicle has no encoders.
     """
 
     t_ns: int
@@ -43,6 +46,8 @@ class Sample(NamedTuple):
     pot: int
     battery: int
     status: int
+    wheel_left: int = -1
+    wheel_right: int = -1
 
 
 class PwmCommand(NamedTuple):

@@ -32,6 +32,8 @@ from htv_hw.devices import (
     BridgeOutput,
     BridgeState,
     DeviceSet,
+    Encoders,
+    EncoderState,
     Gyro,
     HBridge,
     Pot,
@@ -43,23 +45,30 @@ from htv_hw.hal import PwmCommand, Sample
 
 _NOT_CONVERTIBLE = Reading(math.nan, int(SensorFlag.OUT_OF_RANGE))
 _OVERRANGE, _DISCONNECTED = int(SensorFlag.OUT_OF_RANGE | SensorFlag.SATURATED), int(SensorFlag.DISCONNECTED)
+_IMPLAUSIBLE = int(SensorFlag.OUT_OF_RANGE)
+_NO_WHEEL = Reading(math.nan, int(SensorFlag.NOT_MEASURED))
 
 
 class SensorReadings(NamedTuple):
-    """The four converted channels of one sample, with their flags."""
+    """The converted channels of one sample, with their flags: the four analog ones and
+    the two wheel encoders' relative spin [rad/s] (:mod:`htv_hw.devices.encoder`)."""
 
     gyro: Reading
     tilt: Reading
     pot: Reading
     battery: Reading
+    wheel_left: Reading = _NO_WHEEL
+    wheel_right: Reading = _NO_WHEEL
 
 
 class PipelineState(NamedTuple):
-    """The controller's state, the supervisor's and the H-bridges' (the slew limit's memory)."""
+    """The controller's state, the supervisor's, the H-bridges' (the slew limit's memory)
+    and the wheel encoders' (the previous sample's counters)."""
 
     controller: ControllerState
     supervisor: SupervisorState
     bridge: BridgeState
+    encoder: EncoderState = EncoderState()
 
 
 class PipelineOutput(NamedTuple):
@@ -75,6 +84,7 @@ class PipelineOutput(NamedTuple):
     bridge: BridgeOutput
     bridge_state: BridgeState
     command: PwmCommand
+    encoder_state: EncoderState = EncoderState()
 
 
 def _read(sensor, counts: int) -> Reading:
@@ -98,19 +108,24 @@ class Pipeline:
         self.controller = Controller(config)
         self.supervisor = Supervisor.for_controller(config)
         self.bridge = HBridge(devices.hbridge, config.period_s)
+        self.encoders = Encoders(devices.encoder, config.period_s)
 
-    def readings(self, sample: Sample) -> SensorReadings:
-        """Convert the raw counts of ``sample`` (device adapters)."""
+    def readings(self, sample: Sample, wheels: tuple[Reading, Reading] = (_NO_WHEEL, _NO_WHEEL)) -> SensorReadings:
+        """Convert the raw counts of ``sample`` (device adapters); the wheel encoders'
+        readings, which need the previous sample's counters, are given (``wheels``)."""
         return SensorReadings(_read(self.gyro, sample.gyro), _read(self.tilt, sample.tilt),
-                              _read(self.pot, sample.pot), _read(self.battery, sample.battery))
+                              _read(self.pot, sample.pot), _read(self.battery, sample.battery), *wheels)
 
     @staticmethod
     def measurements(r: SensorReadings) -> Measurements:
         """The controller's inputs: values and the adapters' plausibility as booleans."""
         gyro_flags = r.gyro.flags
+        left, right = r.wheel_left, r.wheel_right
         return Measurements(r.tilt.value, r.gyro.value, r.pot.value, r.battery.value if r.battery.ok else math.nan,
                             r.tilt.flags == 0, gyro_flags == 0, r.pot.flags == 0,
-                            bool(gyro_flags & _OVERRANGE) and not gyro_flags & _DISCONNECTED)
+                            bool(gyro_flags & _OVERRANGE) and not gyro_flags & _DISCONNECTED,
+                            left.value if left.flags == 0 else math.nan, right.value if right.flags == 0 else math.nan,
+                            not (left.flags | right.flags) & _IMPLAUSIBLE)
 
     def initial_state(self, first: Sample | None = None) -> PipelineState:
         """Before the first cycle; filters start at the first sample's values."""
@@ -128,8 +143,11 @@ class Pipeline:
         sample arrives at all the loop itself holds the motors at zero with brake
         (:meth:`replay.ride.RideLoop._await_sample`).  ``late_periods`` and
         ``stop_request`` are the loop's other inputs (:class:`~htv_ctrl.supervisor.SupervisorInputs`);
-        the sample's status bits reach the supervisor as ``device_status``."""
-        readings = self.readings(sample)
+        the sample's status bits reach the supervisor as ``device_status``; the wheel
+        encoders' counters are differenced against the previous sample's (``state.encoder``)."""
+        encoder_state, wheel_left, wheel_right = self.encoders.step(state.encoder, sample.wheel_left,
+                                                                    sample.wheel_right, samples_missed)
+        readings = self.readings(sample, (wheel_left, wheel_right))
         meas = self.measurements(readings)
         sup = state.supervisor
         cycle = self.controller.output(state.controller, self.supervisor.trusted(sup, meas), sup.theta_ref, sup.steer,
@@ -138,13 +156,13 @@ class Pipeline:
                                                                          stop_request, sample.status))
         bridge_state, bridge = self.bridge.step(state.bridge, decision.duty_left, decision.duty_right, decision.brake)
         return PipelineOutput(readings, meas, cycle, decision, sup_state, bridge, bridge_state,
-                              bridge.command(sample.seq))
+                              bridge.command(sample.seq), encoder_state)
 
     def advance(self, state: PipelineState, out: PipelineOutput) -> PipelineState:
         """Step 5 (adaptation, only while the supervisor let the controller drive) and the
         carried states."""
         return PipelineState(self.controller.advance(state.controller, out.cycle, out.decision.engaged),
-                             out.supervisor_state, out.bridge_state)
+                             out.supervisor_state, out.bridge_state, out.encoder_state)
 
 
 def ride_pipeline(config: ControllerConfig, excitation=None, devices: DeviceSet = DeviceSet()):

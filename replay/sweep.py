@@ -196,7 +196,7 @@ def would_hold(vehicle: SimVehicle, pipeline: Pipeline, before: PipelineState, o
             bridge_state, bridge = pipeline.bridge.step(state.bridge, out.cycle.duty_left, out.cycle.duty_right)
             twin.apply(bridge.command(0), armed=True)
             state = PipelineState(pipeline.controller.advance(state.controller, out.cycle, True),
-                                  out.supervisor_state, bridge_state)
+                                  out.supervisor_state, bridge_state, out.encoder_state)
             sample = twin.next_sample()
             if twin.plant.fallen:
                 return False

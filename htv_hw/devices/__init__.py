@@ -2,7 +2,7 @@
 duties → the H-bridge command.
 
 One small module per device (:mod:`.adc`, :mod:`.gyro`, :mod:`.tilt`, :mod:`.pot`,
-:mod:`.battery`, :mod:`.hbridge`); :class:`DeviceSet` bundles all their parameters as
+:mod:`.battery`, :mod:`.encoder`, :mod:`.hbridge`); :class:`DeviceSet` bundles all their parameters as
 one value with a dict form, so a vehicle's calibration is written into its ride logs
 and read back.
 
@@ -23,6 +23,7 @@ from htv_ctrl import configio
 from htv_hw.devices.adc import AdcParams
 from htv_hw.devices.battery import Battery, BatteryParams
 from htv_hw.devices.calibration import Calibration, ZeroEstimate, with_zero
+from htv_hw.devices.encoder import EncoderParams, Encoders, EncoderState
 from htv_hw.devices.gyro import Gyro, GyroParams
 from htv_hw.devices.hbridge import (BridgeOutput, BridgeState, DriveFlag, HBridge,
                                     HBridgeParams)
@@ -32,7 +33,7 @@ from htv_hw.devices.tilt import Tilt, TiltParams
 
 __all__ = [
     "AdcParams", "Battery", "BatteryParams", "BridgeOutput", "BridgeState",
-    "Calibration", "DeviceSet", "DriveFlag", "Gyro", "GyroParams", "HBridge",
+    "Calibration", "DeviceSet", "DriveFlag", "EncoderParams", "EncoderState", "Encoders", "Gyro", "GyroParams", "HBridge",
     "HBridgeParams", "Pot", "PotParams", "Reading", "SensorFlag", "Tilt", "TiltParams",
     "ZeroEstimate", "with_zero",
 ]
@@ -51,6 +52,7 @@ class DeviceSet:
     pot: PotParams = field(default_factory=PotParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
     hbridge: HBridgeParams = field(default_factory=HBridgeParams)
+    encoder: EncoderParams = field(default_factory=EncoderParams)
 
     def __post_init__(self) -> None:
         configio.validate(self, f"{self.SECTION}.")

@@ -12,6 +12,7 @@ until the end, magnitude).  String form, for the command line::
     chassis:push=600@8          600 N forward on the chassis for 0.5 s from 8 s
     chassis:push=-400@8-8.3     400 N backwards from 8 s to 8.3 s
     tilt:glitch=35@8-8.2        the tilt line reads 35° from 8 s to 8.2 s
+    encoder_left:disconnect@10  the left wheel encoder's counter freezes from 10 s on
 
 Several faults join with commas.  Kinds, their targets and magnitudes:
 
@@ -20,6 +21,8 @@ kind        targets                       magnitude
 ==========  ============================  ==================================================
 disconnect  gyro, tilt, pot, battery      none (0): the line reads the low rail (code 0);
                                           1: the high rail (full scale)
+            encoder_left, encoder_right   none: the counter freezes at its value (a
+                                          quadrature input without its lines sees no edges)
 dropout     gyro, tilt, pot, battery      probability per sample that the line reads the
                                           low rail (an intermittent contact); default 0.1
 stuck       gyro, tilt, pot, battery      none: the code frozen at the fault's start;
@@ -74,6 +77,7 @@ from htv_hw.devices import AdcParams
 from htv_hw.sim.draws import BlockDraws
 
 SENSORS = ("gyro", "tilt", "pot", "battery")
+ENCODERS = ("encoder_left", "encoder_right")
 MOTORS = ("motor_left", "motor_right")
 FRAMES = "frames"
 HOST = "host"
@@ -83,7 +87,7 @@ PUSH_DEFAULT_S = 0.5
 
 #: kind → (targets, default magnitude or None, magnitude required)
 KINDS: dict[str, tuple[tuple[str, ...], float | None, bool]] = {
-    "disconnect": (SENSORS, None, False),
+    "disconnect": (SENSORS + ENCODERS, None, False),
     "dropout": (SENSORS, 0.1, False),
     "stuck": (SENSORS, None, False),
     "spikes": (SENSORS, 0.01, False),
@@ -142,6 +146,8 @@ class FaultSpec:
             raise ConfigError(f"fault {self.target}:weak factor must be in (0, 1], got {m}")
         if self.kind == "glitch" and not -90.0 <= m <= 90.0:
             raise ConfigError(f"fault {self.target}:glitch angle must be within ±90°, got {m}")
+        if self.kind == "disconnect" and self.target in ENCODERS and m is not None:
+            raise ConfigError(f"fault {self.target}:disconnect takes no magnitude: the counter freezes")
         if self.kind == "disconnect" and m not in (None, 0.0, 1.0):
             raise ConfigError(f"fault {self.target}:disconnect rail must be 0 (low) or 1 (high), got {m}")
         if self.kind in _DURATION_KINDS:
@@ -200,7 +206,7 @@ class FaultSet:
     a tilt angle [rad] to the code the tilt line reads for it (needed by ``glitch``)."""
 
     __slots__ = ("specs", "full_scale", "frame_fault", "pushes", "_volts_to_code", "_tilt_code", "_uniform",
-                 "_stuck", "_sensor", "_motor", "_bias", "_frames", "_stalls", "_duplicates", "_silences")
+                 "_stuck", "_sensor", "_encoder", "_frozen", "_motor", "_bias", "_frames", "_stalls", "_duplicates", "_silences")
 
     def __init__(self, specs: Iterable[FaultSpec], adc: AdcParams, rng: np.random.Generator,
                  tilt_code: Callable[[float], int] | None = None) -> None:
@@ -216,6 +222,8 @@ class FaultSet:
         self._uniform = BlockDraws(rng, "uniform")
         self._stuck: dict[int, int] = {}   # index of a stuck spec → its held code
         self._sensor = [(i, s) for i, s in enumerate(self.specs) if s.target in SENSORS]
+        self._encoder = [(i, s) for i, s in enumerate(self.specs) if s.target in ENCODERS]
+        self._frozen: dict[int, int] = {}   # index of an encoder disconnect → the counter it froze at
         self._motor = [s for s in self.specs if s.target in MOTORS]
         self._bias = [s for s in self.specs if s.kind == "bias"]
         self._frames = [s for s in self.specs if s.kind in ("drop", "corrupt")]
@@ -267,6 +275,18 @@ class FaultSet:
             elif kind == "glitch":
                 out[channel] = self._tilt_code(math.radians(spec.magnitude))
         return out[0], out[1], out[2], out[3]
+
+    def encoders(self, t: float, left: int, right: int) -> tuple[int, int]:
+        """The wheel encoder counters (left, right) at ``t`` [s] with the encoder faults
+        applied: a disconnected one holds the count it had at the fault's start."""
+        if not self._encoder:
+            return left, right
+        out = [left, right]
+        for index, spec in self._encoder:
+            if spec.active(t):
+                channel = ENCODERS.index(spec.target)
+                out[channel] = self._frozen.setdefault(index, out[channel])
+        return out[0], out[1]
 
     def host_silent(self, t: float) -> bool:
         """True at ``t`` [s] while a ``host:silent`` fault keeps the host's messages from

@@ -5,7 +5,9 @@
 ``plant_rate_hz / rate_hz`` fixed RK4 steps (the scenario's inputs held over each step
 at their mid-step values), then reads the sensors at t = k·T and returns sample k
 (k = 1, 2, …; ``seq`` = k mod 65536; status 0 — the emulator and the HAL add their
-bits).  :meth:`~SimVehicle.apply` sets the H-bridges until the next call.
+bits).  The wheel encoders count each wheel's angle relative to the chassis: the wheel's
+spin integrated over the substeps (trapezoidal) minus the chassis pitch's change since
+the start, as counters (:meth:`~htv_hw.devices.encoder.EncoderParams.counts`).  :meth:`~SimVehicle.apply` sets the H-bridges until the next call.
 
 Randomness: one :class:`numpy.random.SeedSequence` from ``seed`` spawns three
 Generators — sensor noise, faults, terrain bumps — so the same seed gives the same
@@ -33,7 +35,7 @@ from htv_hw.fallback import BridgeSense, FallbackParams, params_for
 from htv_hw.hal import PwmCommand, Sample
 from htv_hw.sim.drive import LEFT, RIGHT, Drive, MotorParams, PackParams
 from htv_hw.sim.faults import PUSH_DEFAULT_S, FaultSet, FaultSpec, parse_faults
-from htv_hw.sim.plant import (SPEED, X_HEADING, X_POS, Y_HEADING, YAW, YAW_RATE, Plant,
+from htv_hw.sim.plant import (SPEED, SPIN_LEFT, SPIN_RIGHT, X_HEADING, X_POS, Y_HEADING, YAW, YAW_RATE, Plant,
                               PlantParams)
 from htv_hw.sim.scenario import Profile, Scenario, pulses, scenario_preset
 from htv_hw.sim.sensors import SensorModel, SensorSuite, indicated_sine
@@ -171,10 +173,13 @@ class SimVehicle:
         self._held = 0
         self._on_stand = bool(stand_until_armed or self.scenario.held_until_armed)
         self._brake = False
+        self._encoder = devices.encoder
+        self._wheel_angle = [0.0, 0.0]   # each wheel's spin integrated [rad]
 
         pitch = self.scenario.initial_pitch if initial_pitch is None else initial_pitch
         lean = self.scenario.lean.at(0.0)[0]
         self.plant.reset(pitch=pitch, lean=lean)
+        self._pitch0 = self.plant.pitch
         self._hold_inputs(0.0)
         self.plant.derivative(self.plant.y)
         self.sensors.settle(0.0, self._indicated_sine(0.0))
@@ -210,10 +215,14 @@ class SimVehicle:
         self.drive.set_motor_factor(LEFT, left)
         self.drive.set_motor_factor(RIGHT, right)
         plant, drive = self.plant, self.drive
+        angle = self._wheel_angle
         for i in range(0 if self._on_stand else self.substeps):
             self._hold_inputs(t0 + (i + 0.5) * h)
+            spin_left, spin_right = plant.y[SPIN_LEFT], plant.y[SPIN_RIGHT]
             plant.step(h)
             drive.draw(h)
+            angle[0] += 0.5 * h * (spin_left + plant.y[SPIN_LEFT])
+            angle[1] += 0.5 * h * (spin_right + plant.y[SPIN_RIGHT])
         t = k_phys * self._period_s
         self._hold_inputs(t)
         if plant.fallen:
@@ -224,9 +233,12 @@ class SimVehicle:
         codes = self.sensors.measure(plant.pitch_rate, self._indicated_sine(t), yaw_error, drive.battery_voltage,
                                      self.faults.gyro_bias(t))
         gyro, tilt, pot, battery = self.faults.apply(t, codes)
+        pitched = plant.pitch - self._pitch0
+        wheel_left, wheel_right = self.faults.encoders(t, self._encoder.counts(angle[0] - pitched),
+                                                       self._encoder.counts(angle[1] - pitched))
         if self.on_sample is not None:
             self.on_sample(self._truth(k * self.period_ns, t, yaw_error))
-        return Sample(k * self.period_ns, k & 0xFFFF, gyro, tilt, pot, battery, 0)
+        return Sample(k * self.period_ns, k & 0xFFFF, gyro, tilt, pot, battery, 0, wheel_left, wheel_right)
 
     # -- inside -----------------------------------------------------------------------
     def _hold_inputs(self, t: float) -> None:
