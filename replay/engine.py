@@ -47,26 +47,34 @@ COMMAND_FIELDS: tuple[str, ...] = (
     "duty_left_requested", "duty_right_requested", "duty_left", "duty_right", "brake",
     "flags_left", "flags_right", "seq", "finite")
 _ESTIMATE_KEYS = ("theta", "omega", "gyro_bias", "nis", "delta", "delta_dot", "accel_compensation", "observer_torque")
+#: the /htv/estimate fields added after format 2
+_ESTIMATE_ADDED = ("speed",)
 _REGULATOR_KEYS = ("kp_hat", "kd_hat", "k_robust", "s")
 #: the /htv/regulator fields added after format 2: each channel's, then the message's own
 _REGULATOR_CHANNEL_ADDED = ("t",)
 _REGULATOR_ADDED = ("theta_ref", "engaged", "steering")
 _SENSORS = ("gyro", "tilt", "pot", "battery")
+#: the /htv/measurements readings added after format 2
+_SENSORS_ADDED = ("wheel_left", "wheel_right")
 #: every per-cycle value compared, in the order a first mismatch is looked for within a
 #: cycle: the command, then the filter's estimates (/htv/estimate), the regulators'
 #: gains and time after Step 5, switching functions and inputs (θ_ref, engaged,
 #: steering; /htv/regulator), and the device adapters' readings of the sample, each
 #: sensor's value and flags (/htv/measurements)
-FIELDS: tuple[str, ...] = (COMMAND_FIELDS + tuple(f"estimate.{key}" for key in _ESTIMATE_KEYS)
+FIELDS: tuple[str, ...] = (COMMAND_FIELDS + tuple(f"estimate.{key}" for key in _ESTIMATE_KEYS + _ESTIMATE_ADDED)
                            + tuple(f"regulator.{channel}.{key}" for channel in ("pitch", "yaw")
                                    for key in _REGULATOR_KEYS + _REGULATOR_CHANNEL_ADDED)
                            + tuple(f"regulator.{key}" for key in _REGULATOR_ADDED)
-                           + tuple(f"measurements.{sensor}.{key}" for sensor in _SENSORS for key in ("value", "flags")))
+                           + tuple(f"measurements.{sensor}.{key}" for sensor in _SENSORS + _SENSORS_ADDED
+                                   for key in ("value", "flags")))
 #: the fields of :data:`FIELDS` a log may lack (added after format 2): absent from
 #: :attr:`LoggedRide.values` then, and not compared
-OPTIONAL_FIELDS: tuple[str, ...] = (tuple(f"regulator.{channel}.{key}" for channel in ("pitch", "yaw")
-                                          for key in _REGULATOR_CHANNEL_ADDED)
-                                    + tuple(f"regulator.{key}" for key in _REGULATOR_ADDED))
+OPTIONAL_FIELDS: tuple[str, ...] = (tuple(f"estimate.{key}" for key in _ESTIMATE_ADDED)
+                                    + tuple(f"regulator.{channel}.{key}" for channel in ("pitch", "yaw")
+                                            for key in _REGULATOR_CHANNEL_ADDED)
+                                    + tuple(f"regulator.{key}" for key in _REGULATOR_ADDED)
+                                    + tuple(f"measurements.{sensor}.{key}" for sensor in _SENSORS_ADDED
+                                            for key in ("value", "flags")))
 #: event sources that are not the supervisor (the ride loop's overrun / stream-lost
 #: events and the recorder's own), left out of the comparison — the events the recorder
 #: treats as diagnostics, shed first when its ring is full
@@ -210,19 +218,20 @@ def _jsonable(value):
 
 
 # -- reading ------------------------------------------------------------------------------
-#: the /htv/sample fields read: the Sample's, then samples_missed
-_SAMPLE_KEYS = (*Sample._fields, "samples_missed")
+#: the /htv/sample fields read: the Sample's of format 2, then samples_missed
+_SAMPLE_KEYS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed")
 _sample_part = itemgetter(*_SAMPLE_KEYS)
 
 
 def _sample_row(m: dict) -> tuple:
-    """The sample's fields, samples_missed, the ride loop's other pipeline inputs added
-    after format 2 (late_periods: None where absent, stop_request: 0), and whether the
-    message matches its checksum (True where it has none)."""
+    """The sample's fields of format 2, the encoder counters added since (-1 where
+    absent), samples_missed, the ride loop's other pipeline inputs added after format 2
+    (late_periods: None where absent, stop_request: 0), and whether the message matches
+    its checksum (True where it has none)."""
     get = m.get
     crc = get("crc")
-    return (*_sample_part(m), get("late_periods"), get("stop_request", 0),
-            crc is None or crc == lf.sample_checksum(m))
+    return (*_sample_part(m), get("wheel_left", -1), get("wheel_right", -1), get("late_periods"),
+            get("stop_request", 0), crc is None or crc == lf.sample_checksum(m))
 _regulator_part = itemgetter(*_REGULATOR_KEYS)
 
 
@@ -234,9 +243,23 @@ def _regulator_row(m: dict) -> tuple:
             *map(y.get, _REGULATOR_CHANNEL_ADDED), *map(m.get, _REGULATOR_ADDED))
 
 
+_ABSENT_READING = {"value": None, "flags": None}
+
+
 def _measurements_row(m: dict) -> tuple:
     g, t, p, b = m["gyro"], m["tilt"], m["pot"], m["battery"]  # the order of _SENSORS
-    return g["value"], g["flags"], t["value"], t["flags"], p["value"], p["flags"], b["value"], b["flags"]
+    wl, wr = m.get("wheel_left", _ABSENT_READING), m.get("wheel_right", _ABSENT_READING)  # _SENSORS_ADDED
+    return (g["value"], g["flags"], t["value"], t["flags"], p["value"], p["flags"], b["value"], b["flags"],
+            wl["value"], wl["flags"], wr["value"], wr["flags"])
+
+
+_estimate_part = itemgetter(*_ESTIMATE_KEYS)
+
+
+def _estimate_row(m: dict) -> tuple:
+    """The fields of :data:`FIELDS` of a /htv/estimate message; None for each one added
+    after format 2 the message lacks."""
+    return (*_estimate_part(m), *map(m.get, _ESTIMATE_ADDED))
 
 
 def _event_row(m: dict) -> Event | None:
@@ -247,7 +270,7 @@ def _event_row(m: dict) -> Event | None:
 
 
 #: the per-cycle channels read besides the sample, in the order the recorder writes them: what each message gives
-_ROW_OF = {lf.TOPIC_MEASUREMENTS: _measurements_row, lf.TOPIC_ESTIMATE: itemgetter(*_ESTIMATE_KEYS),
+_ROW_OF = {lf.TOPIC_MEASUREMENTS: _measurements_row, lf.TOPIC_ESTIMATE: _estimate_row,
            lf.TOPIC_REGULATOR: _regulator_row, lf.TOPIC_COMMAND: itemgetter(*COMMAND_FIELDS),
            lf.TOPIC_TIMING: itemgetter("arrival_ns")}
 #: what a message of each channel read gives
@@ -397,8 +420,8 @@ def load_ride(log: RideLog) -> LoggedRide:
     if complete == 0:
         where = f" ({ride.truncated_at})" if ride.truncated_at else ""
         raise LogFormatError(f"ride log {path} holds no complete cycle to replay{where}")
-    *sample_columns, missed, late, stop, intact = zip(*rows[lf.TOPIC_SAMPLE][:complete])
-    ride.samples, ride.samples_missed = list(map(Sample, *sample_columns)), list(missed)
+    *fields, missed, wheel_left, wheel_right, late, stop, intact = zip(*rows[lf.TOPIC_SAMPLE][:complete])
+    ride.samples, ride.samples_missed = list(map(Sample, *fields, wheel_left, wheel_right)), list(missed)
     ride.late_logged = late[0] is not None
     ride.late_periods = list(late) if ride.late_logged else [0] * complete
     ride.stop_requests, ride.intact = list(stop), list(intact)
@@ -487,10 +510,10 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
         rows[k] = (c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right, c.duty_left,
                    c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right, cmd.seq,
                    c.finite, c.theta, c.omega, c.gyro_bias, c.nis, c.delta, c.delta_dot,
-                   state.controller.accel, state.controller.observer.torque, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch,
+                   state.controller.accel, state.controller.observer.torque, d.speed, p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch,
                    p.t, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw, y.t, c.theta_ref, d.engaged, c.steering,
                    r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags, r.battery.value,
-                   r.battery.flags)
+                   r.battery.flags, r.wheel_left.value, r.wheel_left.flags, r.wheel_right.value, r.wheel_right.flags)
         modes[k] = d.mode.name
         fault_flags[k] = out.supervisor_state.faults
         if d.events:

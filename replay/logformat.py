@@ -176,26 +176,41 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
     "samples_dropped": _integer("samples the ride loop received before this one and dropped by the sequence rule: "
                                 "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0),
     "crc": _integer("CRC-32 of this message's other fields as recorded (sample_checksum) [1]: an edit or damage "
-                    "after recording no longer matches it (optional: absent in older logs, then not checked)", 0)},
-    optional=("late_periods", "stop_request", "samples_dropped", "crc"))
+                    "after recording no longer matches it (optional: absent in older logs, then not checked)", 0),
+    "wheel_left": _integer("left wheel encoder counter [counts] (uint16, wraps; the motor's angle relative to the "
+                           "chassis); -1 = no encoders (optional: absent in older logs, read as -1)", -1),
+    "wheel_right": _integer("right wheel encoder counter [counts] (as wheel_left)", -1)},
+    optional=("late_periods", "stop_request", "samples_dropped", "crc", "wheel_left", "wheel_right"))
 
 #: the /htv/sample fields :func:`sample_checksum` covers, in order
 CHECKSUM_FIELDS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed", "late_periods",
                    "stop_request", "samples_dropped")
+#: the fields added after the checksum was defined: covered, in order, only where the message has them
+CHECKSUM_ADDED = ("wheel_left", "wheel_right")
 _CHECKSUMMED = struct.Struct("<" + "q" * len(CHECKSUM_FIELDS))
+_CHECKSUMMED_ADDED = struct.Struct("<" + "q" * len(CHECKSUM_ADDED))
 _ZEROS = (0,) * len(CHECKSUM_FIELDS)
 
 
 def sample_checksum(message: dict) -> int:
     """The ``crc`` of a /htv/sample message: CRC-32 (zlib) of its :data:`CHECKSUM_FIELDS`
-    as little-endian int64, a missing optional field as 0."""
-    return zlib.crc32(_CHECKSUMMED.pack(*map(message.get, CHECKSUM_FIELDS, _ZEROS)))
+    as little-endian int64, a missing optional field as 0, continued over
+    :data:`CHECKSUM_ADDED` where the message has them (so older logs keep their sums)."""
+    crc = zlib.crc32(_CHECKSUMMED.pack(*map(message.get, CHECKSUM_FIELDS, _ZEROS)))
+    if CHECKSUM_ADDED[0] in message:
+        crc = zlib.crc32(_CHECKSUMMED_ADDED.pack(*map(message.get, CHECKSUM_ADDED, (-1,) * len(CHECKSUM_ADDED))),
+                         crc)
+    return crc
 
 _MEASUREMENTS = _message_schema("htv.Measurements", "the sample's counts converted to SI with plausibility flags", {
     "gyro": _reading("gyro pitch rate ωP", "rad/s"),
     "tilt": _reading("tilt sensor pitch angle θP", "rad"),
     "pot": _reading("handlebar yaw error δ", "rad"),
-    "battery": _reading("battery pack voltage", "V")})
+    "battery": _reading("battery pack voltage", "V"),
+    "wheel_left": _reading("left wheel spin relative to the chassis from its encoder (optional: absent in older "
+                           "logs)", "rad/s"),
+    "wheel_right": _reading("right wheel spin relative to the chassis from its encoder (optional)", "rad/s")},
+    optional=("wheel_left", "wheel_right"))
 
 _ESTIMATE = _message_schema("htv.Estimate", "the filter's estimates (Step 1)", {
     "theta": _number("pitch estimate θ̂P [rad] (+ forward)"),
@@ -208,7 +223,10 @@ _ESTIMATE = _message_schema("htv.Estimate", "the filter's estimates (Step 1)", {
     "accel_compensation": _number("axle acceleration v̇ commanded by (34)/(35), carried to the next cycle: what "
                                   "the tilt sensor's reading is compensated with (filter.accel_compensation) [m/s²]"),
     "observer_torque": _number("pitch torque Cθ carried to the next cycle: the tilt observer's prediction "
-                               "input [N·m] (0 while disengaged)")})
+                               "input [N·m] (0 while disengaged)"),
+    "speed": _number("the supervisor's speed estimate v̂ used by pushback and the stop test [m/s]: the wheel "
+                     "encoders' where valid (supervisor.speed_source), else R·(ω_L + ω_R)/2 of the commands "
+                     "(optional: absent in older logs)")})
 
 _REGULATOR = _message_schema("htv.Regulators", "regulator internals and inputs of both channels (6)/(17), "
                              "(31)/(33)", {

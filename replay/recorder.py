@@ -134,7 +134,9 @@ _CYCLE, _CycleRecord = _layout(
     ("c_theta", "d"), ("c_delta", "d"), ("c_left", "d"), ("c_right", "d"), ("omega_left", "d"),
     ("omega_right", "d"), ("duty_left_requested", "d"), ("duty_right_requested", "d"),
     ("duty_left", "d"), ("duty_right", "d"), ("brake", "?"), ("flags_left", "q"), ("flags_right", "q"),
-    ("command_seq", "q"), ("finite", "?"))
+    ("command_seq", "q"), ("finite", "?"),
+    ("wheel_left", "q"), ("wheel_right", "q"), ("wheel_left_value", "d"), ("wheel_left_flags", "q"),
+    ("wheel_right_value", "d"), ("wheel_right_flags", "q"), ("speed", "d"))
 _EVENT, _EventRecord = _layout(*_HEADER_FIELDS, ("level", "B"), ("line", "Q"), ("message_len", "H"),
                                ("name_len", "H"), ("file_len", "H"))
 _SUPERVISOR, _SupervisorRecord = _layout(*_HEADER_FIELDS, ("flags", "q"), ("mode_len", "H"), ("reason_len", "H"))
@@ -365,7 +367,8 @@ class Recorder:
                 p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
                 p.t, y.t, c.theta_ref, out.decision.engaged, c.steering, c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right,
                 c.duty_left, c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right,
-                cmd.seq, c.finite)
+                cmd.seq, c.finite, sample.wheel_left, sample.wheel_right, r.wheel_left.value, r.wheel_left.flags,
+                r.wheel_right.value, r.wheel_right.flags, out.decision.speed)
         except (struct.error, TypeError) as err:
             self._local_error(f"cycle {self._cycles} at t={t_ns} ns not recordable: {err}")
             return
@@ -642,17 +645,20 @@ def _cycle_messages(r) -> tuple:
     sample's with its checksum (:func:`replay.logformat.sample_checksum`)."""
     sample = {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
               "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
-              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped}
+              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped,
+              "wheel_left": r.wheel_left, "wheel_right": r.wheel_right}
     sample["crc"] = lf.sample_checksum(sample)
     return (
         (lf.TOPIC_SAMPLE, sample),
         (lf.TOPIC_MEASUREMENTS, {"gyro": {"value": r.gyro_value, "flags": r.gyro_flags},
                                  "tilt": {"value": r.tilt_value, "flags": r.tilt_flags},
                                  "pot": {"value": r.pot_value, "flags": r.pot_flags},
-                                 "battery": {"value": r.battery_value, "flags": r.battery_flags}}),
+                                 "battery": {"value": r.battery_value, "flags": r.battery_flags},
+                                 "wheel_left": {"value": r.wheel_left_value, "flags": r.wheel_left_flags},
+                                 "wheel_right": {"value": r.wheel_right_value, "flags": r.wheel_right_flags}}),
         (lf.TOPIC_ESTIMATE, {"theta": r.theta, "omega": r.omega, "gyro_bias": r.gyro_bias, "nis": r.nis,
                              "delta": r.delta, "delta_dot": r.delta_dot, "accel_compensation": r.accel_compensation,
-                             "observer_torque": r.observer_torque}),
+                             "observer_torque": r.observer_torque, "speed": r.speed}),
         (lf.TOPIC_REGULATOR, {"pitch": {"kp_hat": r.pitch_kp_hat, "kd_hat": r.pitch_kd_hat,
                                         "k_robust": r.pitch_k_robust, "s": r.s_pitch, "t": r.pitch_t},
                               "yaw": {"kp_hat": r.yaw_kp_hat, "kd_hat": r.yaw_kd_hat,
