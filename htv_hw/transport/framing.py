@@ -11,7 +11,10 @@ example frame, is ``docs/protocol.md``, part "Serial framing")::
     6       len   payload
     6+len   2     CRC-16/CCITT-FALSE of bytes 2 .. 5+len (length, type, seq, payload)
 
-Up (microcontroller → host): SAMPLE.  Down (host → microcontroller): COMMAND,
+Up (microcontroller → host): SAMPLE, or SAMPLE_WHEELS from a device with wheel
+encoders (the same payload followed by the two encoder counters; a host that does not
+know it counts its frames bad, a host that does reads both, and a device without
+encoders keeps sending SAMPLE).  Down (host → microcontroller): COMMAND,
 HEARTBEAT, ARM.  The encoders turn one message into one frame and raise
 :class:`EncodeError` for a message the frame cannot carry exactly; the
 :class:`StreamDecoder` turns a byte stream, in chunks of any size, back into messages.
@@ -43,6 +46,8 @@ CRC_INIT = 0xFFFF
 DUTY_FULL_SCALE = 10000
 #: ``Sample.battery`` value meaning "this vehicle does not measure the battery".
 BATTERY_ABSENT = -1
+#: ``Sample.wheel_left``/``wheel_right`` value meaning "this vehicle has no wheel encoders"
+WHEELS_ABSENT = -1
 _NS_PER_US = 1000
 
 
@@ -51,6 +56,7 @@ class MessageType(enum.IntEnum):
     length byte was dropped can never pass the length check."""
 
     SAMPLE = 0x53     # 'S', up
+    SAMPLE_WHEELS = 0x57  # 'W', up: SAMPLE + the wheel encoder counters
     COMMAND = 0x43    # 'C', down
     HEARTBEAT = 0x48  # 'H', down
     ARM = 0x41        # 'A', down
@@ -63,6 +69,7 @@ class EncodeError(TransportError, ValueError):
 _HEADER_FORMAT = "<BBH"  # length, type, seq: the CRC-covered header after the sync bytes
 _PAYLOAD_FORMAT = {
     MessageType.SAMPLE: "<QHHHhB",   # t [µs], gyro, tilt, pot, battery [counts], status
+    MessageType.SAMPLE_WHEELS: "<QHHHhBHH",   # SAMPLE's, then wheel_left, wheel_right [counts]
     MessageType.COMMAND: "<hhB",     # duty left, duty right [0.01 %], flags (bit 0 brake)
     MessageType.HEARTBEAT: "<",      # no payload
     MessageType.ARM: "<B",           # flags (bit 0 armed)
@@ -76,13 +83,15 @@ PAYLOAD_SIZE: dict[MessageType, int] = {t: s.size for t, s in _PAYLOAD.items()}
 #: Whole frame size [bytes] of each message type.
 FRAME_SIZE: dict[MessageType, int] = {t: FRAME_OVERHEAD + s for t, s in PAYLOAD_SIZE.items()}
 #: The types the host receives, and the types the microcontroller receives.
-UPLINK = frozenset({MessageType.SAMPLE})
+UPLINK = frozenset({MessageType.SAMPLE, MessageType.SAMPLE_WHEELS})
 DOWNLINK = frozenset({MessageType.COMMAND, MessageType.HEARTBEAT, MessageType.ARM})
 ALL_TYPES = UPLINK | DOWNLINK
 
 #: The message attribute behind each body field after the length and type bytes.
 _FIELD_ATTRS = {
     MessageType.SAMPLE: ("seq", "t_ns", "gyro", "tilt", "pot", "battery", "status"),
+    MessageType.SAMPLE_WHEELS: ("seq", "t_ns", "gyro", "tilt", "pot", "battery", "status", "wheel_left",
+                                "wheel_right"),
     MessageType.COMMAND: ("seq", "duty_left", "duty_right", "brake"),
     MessageType.HEARTBEAT: ("seq",),
     MessageType.ARM: ("seq", "armed"),
@@ -115,11 +124,12 @@ def _field_error(msg_type: MessageType, msg: object, fields: tuple,
 
 
 def encode_sample(sample: Sample) -> bytes:
-    """One SAMPLE frame (25 bytes).  The wire carries the timestamp in whole
+    """One SAMPLE frame (25 bytes), or SAMPLE_WHEELS (29 bytes) when the sample carries
+    wheel encoder counters.  The wire carries the timestamp in whole
     microseconds, so ``sample.t_ns`` [ns] must be a non-negative multiple of 1000; counts
-    must fit their fields (gyro/tilt/pot uint16, battery -1 or 0..32767) and only defined
-    status bits may be set.  Raises :class:`EncodeError` otherwise (never rounds or
-    clamps)."""
+    must fit their fields (gyro/tilt/pot uint16, battery -1 or 0..32767, the encoder
+    counters both -1 or both uint16) and only defined status bits may be set.  Raises
+    :class:`EncodeError` otherwise (never rounds or clamps)."""
     t_us, rem_ns = divmod(sample.t_ns, _NS_PER_US)
     if rem_ns:
         raise EncodeError(f"cannot encode Sample.t_ns={sample.t_ns!r} (SAMPLE frame): "
@@ -130,8 +140,15 @@ def encode_sample(sample: Sample) -> bytes:
     if sample.status & ~STATUS_MASK:
         raise EncodeError(f"cannot encode Sample.status={sample.status!r} (SAMPLE frame): "
                           f"bits outside the defined mask {STATUS_MASK:#04x}")
-    return _frame(MessageType.SAMPLE, sample, sample.seq, t_us, sample.gyro, sample.tilt,
-                  sample.pot, sample.battery, sample.status)
+    wheels = (sample.wheel_left, sample.wheel_right)
+    if wheels == (WHEELS_ABSENT, WHEELS_ABSENT):
+        return _frame(MessageType.SAMPLE, sample, sample.seq, t_us, sample.gyro, sample.tilt,
+                      sample.pot, sample.battery, sample.status)
+    if WHEELS_ABSENT in wheels:
+        raise EncodeError(f"cannot encode Sample.wheel_left={wheels[0]!r}, wheel_right={wheels[1]!r} "
+                          "(SAMPLE_WHEELS frame): both encoders or neither")
+    return _frame(MessageType.SAMPLE_WHEELS, sample, sample.seq, t_us, sample.gyro, sample.tilt,
+                  sample.pot, sample.battery, sample.status, *wheels)
 
 
 def _duty_counts(name: str, duty: float) -> int:
@@ -164,6 +181,7 @@ def encode_arm(request: ArmRequest) -> bytes:
 # Each payload decoder takes (buffer, payload offset, seq) and returns the message, or
 # None when a decoded value is out of range (the frame then counts as bad).
 _SAMPLE_PAYLOAD = _PAYLOAD[MessageType.SAMPLE]
+_SAMPLE_WHEELS_PAYLOAD = _PAYLOAD[MessageType.SAMPLE_WHEELS]
 _COMMAND_PAYLOAD = _PAYLOAD[MessageType.COMMAND]
 
 
@@ -172,6 +190,13 @@ def _decode_sample(buf: bytearray, offset: int, seq: int) -> Sample | None:
     if battery < BATTERY_ABSENT or status & ~STATUS_MASK:
         return None
     return Sample(t_us * _NS_PER_US, seq, gyro, tilt, pot, battery, status)
+
+
+def _decode_sample_wheels(buf: bytearray, offset: int, seq: int) -> Sample | None:
+    t_us, gyro, tilt, pot, battery, status, left, right = _SAMPLE_WHEELS_PAYLOAD.unpack_from(buf, offset)
+    if battery < BATTERY_ABSENT or status & ~STATUS_MASK:
+        return None
+    return Sample(t_us * _NS_PER_US, seq, gyro, tilt, pot, battery, status, left, right)
 
 
 def _decode_command(buf: bytearray, offset: int, seq: int) -> PwmCommand | None:
@@ -195,6 +220,7 @@ def _decode_arm(buf: bytearray, offset: int, seq: int) -> ArmRequest | None:
 
 _DECODERS: dict[MessageType, Callable[[bytearray, int, int], object]] = {
     MessageType.SAMPLE: _decode_sample,
+    MessageType.SAMPLE_WHEELS: _decode_sample_wheels,
     MessageType.COMMAND: _decode_command,
     MessageType.HEARTBEAT: _decode_heartbeat,
     MessageType.ARM: _decode_arm,
@@ -224,7 +250,11 @@ class StreamDecoder:
         self.stats = LinkStats()
         self._buf = bytearray()
         self._specs = {int(t): (PAYLOAD_SIZE[t], _DECODERS[t]) for t in map(MessageType, accept)}
-        self._trackers = {t: SequenceTracker(self.stats) for t in self._specs}
+        # one sample counter, whichever of the two sample frames carries it
+        self._trackers = {t: SequenceTracker(self.stats) for t in self._specs if t != MessageType.SAMPLE_WHEELS}
+        if MessageType.SAMPLE_WHEELS in self._specs:
+            self._trackers[int(MessageType.SAMPLE_WHEELS)] = self._trackers.setdefault(
+                int(MessageType.SAMPLE), SequenceTracker(self.stats))
         self._aligned = True
 
     @property

@@ -51,8 +51,8 @@ def test_example_frames_of_docs_protocol_md():
 
 def test_frame_sizes():
     assert {t: FRAME_SIZE[t] for t in MessageType} == {
-        MessageType.SAMPLE: 25, MessageType.COMMAND: 13, MessageType.HEARTBEAT: 8,
-        MessageType.ARM: 9}
+        MessageType.SAMPLE: 25, MessageType.SAMPLE_WHEELS: 29, MessageType.COMMAND: 13,
+        MessageType.HEARTBEAT: 8, MessageType.ARM: 9}
     # No type code is a payload length, so a dropped length byte is always caught.
     assert not set(MessageType) & set(PAYLOAD_SIZE.values())
 
