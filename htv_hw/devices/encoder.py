@@ -1,9 +1,9 @@
 """The wheel encoders: each motor's free-running counter → its spin relative to the chassis.
 
-Not in the paper (its vehicle measures no wheel speed).  Assumed here: a 1024-line
-quadrature encoder on each motor shaft (4096 edges per motor turn) ahead of a 16:1
-gear, so :data:`COUNTS_PER_REV` = 16384 counts per wheel turn (2608 counts/rad, a
-count every 0.38 mrad).  The microcontroller latches both 16-bit counters with each ADC
+Not in the paper (its vehicle measures no wheel speed).  Assumed here: a 256-line
+quadrature encoder on each motor shaft (1024 counts per motor turn, all four edges
+counted) ahead of a 16:1 gear, so :data:`COUNTS_PER_REV` = 16384 counts per wheel turn
+(2608 counts/rad, a count every 0.38 mrad).  The microcontroller latches both 16-bit counters with each ADC
 frame (:attr:`~htv_hw.hal.Sample.wheel_left`, ``wheel_right``; −1: no encoders); the
 counter counts up as the wheel turns forward relative to the chassis and wraps at
 65536.  A disconnected quadrature input sees no edges: the counter freezes (the
@@ -25,7 +25,7 @@ from typing import ClassVar, NamedTuple
 from htv_ctrl import configio
 from htv_hw.devices.sensor import Reading, SensorFlag
 
-#: counts per wheel revolution: 1024 lines × 4 quadrature edges × 16:1 gear
+#: counts per wheel revolution: 256 lines × 4 quadrature edges × 16:1 gear
 COUNTS_PER_REV = 16384
 #: the counter's modulus (uint16)
 COUNTER_MODULUS = 65536

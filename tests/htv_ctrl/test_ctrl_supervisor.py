@@ -12,7 +12,7 @@ from htv_ctrl.config import ControllerConfig
 from htv_ctrl.controller import Controller, Measurements, TiltObserver
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.model import G, RIDERS, linearise, vehicle_params
-from htv_ctrl.supervisor import ENGAGED, Level, Mode, Supervisor, SupervisorInputs
+from htv_ctrl.supervisor import ENGAGED, Fault, Level, Mode, Supervisor, SupervisorInputs
 
 CFG = ControllerConfig()
 SUP = CFG.supervisor
@@ -500,3 +500,67 @@ def test_the_supervisor_section_round_trips_and_is_settable():
 def test_bad_supervisor_settings_name_the_key(setting, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         ControllerConfig().with_settings([setting])
+
+
+# -- the wheel encoders' speed --------------------------------------------------------------
+R = CFG.drive.wheel_radius
+
+
+def test_the_speed_comes_from_the_encoders_where_valid_and_from_the_commands_otherwise():
+    run = Run().arm()
+    # the commands say 1 m/s, the wheels turn at 0.3 m/s relative, the chassis pitches at 0.1 rad/s
+    rel = 0.3 / R
+    d = run.step(cyc=cycle(speed=1.0, omega=0.1), meas=Measurements(0.0, 0.1, 0.0, 25.0, wheel_left=rel,
+                                                                    wheel_right=rel))
+    assert d.speed == pytest.approx(R * (rel + 0.1))                 # spin over ground = relative + pitch rate
+    d = run.step(cyc=cycle(speed=1.0), meas=OK)                       # no valid encoder reading: the commands
+    assert d.speed == pytest.approx(1.0)
+    legacy = Run("supervisor.speed_source=commands").arm()
+    d = legacy.step(cyc=cycle(speed=1.0), meas=Measurements(0.0, 0.0, 0.0, 25.0, wheel_left=rel, wheel_right=rel))
+    assert d.speed == pytest.approx(1.0)
+
+
+def test_a_stop_ends_on_the_encoders_speed_not_on_the_commands():
+    # held on a slope: the commands read 0.9 m/s, the wheels stand still (the chassis wobbles: counts change)
+    from htv_ctrl.supervisor import StopRequest
+
+    def stop(wheel, n):
+        run = Run().arm()
+        for k in range(n):
+            meas = Measurements(0.0, 1e-4 * (k % 7), 0.0, 25.0, wheel_left=wheel + 0.01, wheel_right=wheel - 0.01)
+            run.state, d = run.sup.step(run.state, SupervisorInputs(meas, cycle(speed=0.9), 0, 0,
+                                                                    int(StopRequest.RIDE_END)))
+        return run, d
+
+    run, d = stop(0.0, cycles(SUP.stop_hold_s) + 2)
+    assert d.mode == Mode.DISARMED and run.state.faults == 0
+    run, d = stop(-0.5 / R, cycles(SUP.stop_hold_s) * 4)            # rolling back: no stop
+    assert d.mode == Mode.SAFETY_SHUTDOWN and d.speed == pytest.approx(-0.5, abs=1e-3)
+
+
+@pytest.mark.parametrize("side", ["left", "right"])
+def test_a_frozen_encoder_while_the_commands_say_its_wheel_turns_falls_back_to_the_commands(side):
+    run = Run().arm()
+    turning = {"wheel_left": 1.0 / R, "wheel_right": 1.0 / R}
+    frozen = {**turning, f"wheel_{side}": 0.0}
+    n = cycles(SUP.encoder_frozen_s)
+    run.step(n - 1, cyc=cycle(speed=1.0), **frozen)
+    assert run.state.faults == 0 and "encoder_fault" not in run.events()
+    run.step(cyc=cycle(speed=0.4), **frozen)                          # the commands below the speed: a break
+    run.step(n - 1, cyc=cycle(speed=1.0), **frozen)
+    assert run.state.faults == 0
+    d = run.step(cyc=cycle(speed=1.0), **frozen)
+    assert run.state.faults == Fault.ENCODER and d.mode == Mode.RUNNING          # riding on
+    event = next(e for e in d.events if e.name == "encoder_fault")
+    assert event.level == Level.WARNING and f"{side} encoder counter frozen" in event.message
+    d = run.step(cyc=cycle(speed=1.2), **turning)
+    assert d.speed == pytest.approx(1.2)                              # the commands from now on
+
+
+def test_implausible_encoder_readings_for_sensor_fault_s_are_an_encoder_fault():
+    run = Run().arm()
+    run.step(cycles(SUP.sensor_fault_s) - 1, wheel_ok=False)
+    assert run.state.faults == 0
+    run.step(wheel_ok=True)                                           # a break restarts the count
+    run.step(cycles(SUP.sensor_fault_s), wheel_ok=False)
+    assert run.state.faults == Fault.ENCODER and "encoder_fault" in run.events() and run.state.mode == Mode.RUNNING

@@ -315,3 +315,30 @@ def test_million_frames_one_percent_damaged_zero_false_accepts_resync_within_one
     assert stats.resyncs == runs
     assert stats.bytes_discarded == len(stream) - FRAME_SIZE[MessageType.SAMPLE] * decoded
     assert decoder.pending_bytes == 0
+
+
+# -- the wheel encoders' counters -------------------------------------------------------
+
+def test_a_sample_with_encoder_counters_goes_as_sample_wheels_and_round_trips():
+    with_wheels = Sample(1_234_567_000, 0x0102, 2048, 1900, 3000, -1, Status.ARMED, 0x1234, 0xFFF0)
+    frame = encode_sample(with_wheels)
+    assert frame == bytes.fromhex("a55a1557 0201 87d6120000000000 0008 6c07 b80b ffff 01 3412 f0ff 993c")
+    without = with_wheels._replace(wheel_left=-1, wheel_right=-1)
+    assert len(encode_sample(without)) == FRAME_SIZE[MessageType.SAMPLE]      # no counters: the old frame
+    decoder = StreamDecoder(UPLINK)
+    assert decoder.feed(encode_sample(without) + frame) == [without._replace(seq=0x0102), with_wheels]
+    assert decoder.stats.frames_ok == 2 and decoder.stats.duplicates == 1     # one sample counter for both types
+
+
+def test_a_host_that_knows_only_sample_frames_counts_sample_wheels_bad_and_reads_on():
+    old_host = StreamDecoder({MessageType.SAMPLE})
+    wheels = Sample(5_000, 1, 1, 2, 3, 4, 0, 10, 20)
+    plain = Sample(10_000, 2, 1, 2, 3, 4, 0)
+    assert old_host.feed(encode_sample(wheels) + encode_sample(plain)) == [plain]
+    assert old_host.stats.frames_bad >= 1
+
+
+@pytest.mark.parametrize("left,right", [(-1, 5), (5, -1), (65536, 0), (-2, -2)])
+def test_encoder_counters_must_be_both_uint16_or_both_absent(left, right):
+    with pytest.raises(EncodeError):
+        encode_sample(Sample(5_000, 1, 1, 2, 3, 4, 0, left, right))
