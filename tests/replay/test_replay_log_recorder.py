@@ -50,16 +50,18 @@ def calibrated_devices() -> DeviceSet:
 
 def synthetic_samples(pipeline: Pipeline, n: int, start_ns: int = 0):
     """``n`` samples of a sway θ = 0.04 sin(2π·0.7 t) with yaw error and battery; counts
-    from the adapters.  Every 50th has no battery measurement (NaN values in the log),
-    one has a disconnected tilt sensor (code 0)."""
+    from the adapters.  Every 50th has no battery measurement and no encoder counters (NaN
+    values in the log), one has a disconnected tilt sensor (code 0); the encoder counters
+    wrap both ways."""
     period_ns = round(1e9 / pipeline.config.rate_hz)
     for i in range(n):
         t = i * period_ns / 1e9
         w = 2 * math.pi * 0.7
         battery = -1 if i % 50 == 49 else pipeline.battery.counts(24.5 - 0.01 * t)
         tilt = 0 if i == n // 2 else pipeline.tilt.counts(0.04 * math.sin(w * t))
+        wheels = (-1, -1) if i % 50 == 49 else ((65500 + 37 * i) % 65536, (40 - 23 * i) % 65536)  # wrapping
         yield Sample(start_ns + i * period_ns, i & 0xFFFF, pipeline.gyro.counts(0.04 * w * math.cos(w * t)), tilt,
-                     pipeline.pot.counts(0.02 * math.sin(2 * math.pi * 0.3 * t)), battery, int(Status.ARMED))
+                     pipeline.pot.counts(0.02 * math.sin(2 * math.pi * 0.3 * t)), battery, int(Status.ARMED), *wheels)
 
 
 def timing_of(i: int, sample: Sample, period_ns: int) -> CycleTiming:
@@ -139,15 +141,16 @@ def expected_messages(sample, out, state, timing, missed, cycle: int) -> dict:
     late, stop, dropped = loop_inputs(cycle)
     logged_sample = {"t_ns": sample.t_ns, "seq": sample.seq, "gyro": sample.gyro, "tilt": sample.tilt,
                      "pot": sample.pot, "battery": sample.battery, "status": sample.status, "samples_missed": missed,
-                     "late_periods": late, "stop_request": stop, "samples_dropped": dropped}
+                     "late_periods": late, "stop_request": stop, "samples_dropped": dropped,
+                     "wheel_left": sample.wheel_left, "wheel_right": sample.wheel_right}
     return {
         lf.TOPIC_SAMPLE: {**logged_sample, "crc": lf.sample_checksum(logged_sample)},
         lf.TOPIC_MEASUREMENTS: {name: {"value": getattr(r, name).value, "flags": getattr(r, name).flags}
-                                for name in ("gyro", "tilt", "pot", "battery")},
+                                for name in ("gyro", "tilt", "pot", "battery", "wheel_left", "wheel_right")},
         lf.TOPIC_ESTIMATE: {"theta": c.theta, "omega": c.omega, "gyro_bias": c.gyro_bias, "nis": c.nis,
                             "delta": c.delta, "delta_dot": c.delta_dot,
                             "accel_compensation": state.controller.accel,
-                            "observer_torque": state.controller.observer.torque},
+                            "observer_torque": state.controller.observer.torque, "speed": out.decision.speed},
         lf.TOPIC_REGULATOR: {"pitch": {"kp_hat": p.kp_hat, "kd_hat": p.kd_hat, "k_robust": p.k_robust, "s": c.s_pitch,
                                        "t": p.t},
                              "yaw": {"kp_hat": y.kp_hat, "kd_hat": y.kd_hat, "k_robust": y.k_robust, "s": c.s_yaw,

@@ -79,15 +79,15 @@ def _first(log, predicate):
     ("gyro:bias=0.1@8", "sensor_disagreement"),
     ("gyro:bias=-0.1@8", "sensor_disagreement"),
 ])
-def test_a_single_sensor_fault_ends_in_a_controlled_stop_with_the_rider_upright(rider, fault, detected):
+def test_a_single_sensor_fault_ends_in_a_controlled_stop_with_the_rider_upright(rider, fault, detected, request):
     if detected == "sensor_disagreement":
         pytest.xfail("known gap (issue 9): on a disagreement the supervisor now stops on both sensors "
                      "(disagreement_masks_gyro = false: the tilt-only observer drops a 130 kg rider), and a "
                      "0.1 rad/s gyro bias then takes 11-12 s to rest, over shutdown_s")
     if (rider, fault) == ("60", "tilt:disconnect@8"):
-        pytest.xfail("known cost of the encoder speed (docs/supervisor.md): stopping on the gyro alone, pushback on "
+        request.applymarker(pytest.mark.xfail(strict=True, reason="known cost of the encoder speed (docs/supervisor.md): stopping on the gyro alone, pushback on "
                      "the true speed lets the 60 kg rider roll back to 0.43 m/s (0.25 m/s on the commands' speed, "
-                     "which leads the truth), so the stop takes 10.5 s instead of 9.8 s: 15 ms over this bound")
+                     "which leads the truth), so the stop takes 10.5 s instead of 9.8 s: 15 ms over this bound"))
     log = _ride(open_hal("sim", scenario="lean-and-turn", rider=rider, seed=2, faults=fault), 22.0)
     events = _check_events(log)
     assert events[:2] == ["arming", "running"]
