@@ -479,9 +479,11 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     commands — the tilt sensor's acceleration compensation and the tilt observer's
     torque, carried from cycle to cycle — is the logged run's.  Without this the
     compensation would subtract an acceleration the vehicle never had, and a changed
-    gain would read as tilt.  The supervisor's speed estimate (from the replayed wheel
-    speed commands, (34)/(35)) is not replaced: pushback in a what-if acts on the speed
-    the changed controller commanded."""
+    gain would read as tilt.  The supervisor's speed estimate is not replaced: from the
+    logged wheel encoders it is the logged motion already; without them (or with
+    ``speed_source = "commands"``) it comes from the replayed wheel speed commands
+    (34)/(35), so pushback in a what-if acts on the speed the changed controller
+    commanded."""
     config = ride.config if config is None else config
     devices = ride.devices if devices is None else devices
     pipeline = ride_pipeline(config, ride.excitation, devices)
