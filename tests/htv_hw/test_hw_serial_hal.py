@@ -203,3 +203,13 @@ def test_bad_options_are_config_errors(spec, options, words):
 def test_bad_url_is_a_transport_error():
     with pytest.raises(TransportError, match=r"^cannot open serial port nosuch://x: "):
         open_serial("nosuch://x")
+
+
+def test_the_encoder_counters_cross_the_serial_link_and_a_device_without_them_still_reads():
+    with open_hal("serial:loop://", rate_hz=100.0) as hal:
+        samples = [CountingVehicle.expected(k) for k in range(6)]
+        samples[1::2] = [s._replace(wheel_left=(65530 + 5 * k) % 65536, wheel_right=7 * k)
+                         for k, s in enumerate(samples[1::2])]
+        hal.port.write(b"".join(encode_sample(s) for s in samples))
+        assert [hal.read(READ_TIMEOUT_S) for _ in samples] == samples
+        assert (hal.stats.frames_ok, hal.stats.frames_bad, hal.stats.frames_lost) == (6, 0, 0)
