@@ -27,7 +27,10 @@ DATA = pathlib.Path(__file__).resolve().parent.parent / "data"
 @pytest.fixture(scope="module")
 def pushback_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("pushback") / "ride.mcap"
+    # on the commands' speed (supervisor.speed_source): the ride-end stop does not end within --stop-time and is
+    # cut, so every disengaged cycle is one before the motors first engaged (on the encoders it ends at rest)
     proc = htv("ride", "--duration", "10", "--fast", "--set", f"supervisor.speed_max={SPEED_MAX}",
+               "--set", "supervisor.speed_source=commands",
                "--fault", "pot:disconnect@7", "--out", str(path), "--stop-time", "2")
     assert proc.returncode == 3, proc.stderr  # without the pot the stop is cut after --stop-time
     log = RideLog.open(path)
