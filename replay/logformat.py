@@ -71,6 +71,7 @@ TOPIC_TIMING = "/htv/timing"
 TOPIC_SUPERVISOR = "/htv/supervisor"
 TOPIC_EVENTS = "/htv/events"
 TOPIC_TRUTH = "/htv/truth"
+TOPIC_CHECKPOINT = "/htv/checkpoint"
 
 #: MCAP metadata record names
 META_FORMAT = "htv.format"        # format_version, htv (package version), git (describe)
@@ -300,6 +301,25 @@ _TRUTH = _message_schema("htv.SimTruth", "the simulated vehicle's true state at 
     "current_left": _number("left motor current at the sample [A]"),
     "current_right": _number("right motor current at the sample [A]")})
 
+_CHECKPOINT = _message_schema("htv.Checkpoint", "the pipeline's whole state before a cycle's output (what "
+                              "Pipeline.output receives) and the ride loop's carried inputs, every "
+                              "checkpoint_interval_s of samples and at cycle 0: where a replay of a recovered log "
+                              "restarts after a gap (optional channel; a diagnostic the recorder sheds first)", {
+    "cycle": _integer("the cycle this state is the input of (its messages' MCAP sequence) [1]", 0),
+    "t_ns": _integer("that cycle's sample timestamp [ns, microcontroller clock]"),
+    "state": {"type": "object", "description": "replay.pipeline.PipelineState as nested objects, one per NamedTuple, "
+                                               "keys its field names, leaves floats (exact; null where non-finite, "
+                                               "see nonfinite), integers (IntEnums by value) and booleans; the "
+                                               "fields are the recording code's"},
+    "loop": _object("the ride loop's state carried to this cycle", {
+        "previous_seq": {"type": ["integer", "null"],
+                         "description": "the previous cycle's sample sequence number [1]; null at cycle 0"},
+        "best_ns": {"type": ["integer", "null"],
+                    "description": "the lateness measurement's smallest arrival − t_ns offset so far [ns]; "
+                                   "null before the first sample"},
+        "last_t_ns": _integer("the lateness measurement's last sample timestamp [ns]")})})
+
+
 def _foxglove_reference(what: str, description: str) -> dict:
     """foxglove.InputReference / foxglove.StateReference of Foxglove's lineage info."""
     return {"title": f"foxglove.{what.title()}Reference", "description": description, "type": "object",
@@ -378,10 +398,11 @@ CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(TOPIC_SUPERVISOR, _SUPERVISOR),
     ChannelSpec(TOPIC_EVENTS, _EVENTS),
     ChannelSpec(TOPIC_TRUTH, _TRUTH),
+    ChannelSpec(TOPIC_CHECKPOINT, _CHECKPOINT),
 )
 CHANNEL_BY_TOPIC = {spec.topic: spec for spec in CHANNELS}
 #: the channels a log may lack: a recorder registers them with their first message
-OPTIONAL_TOPICS = (TOPIC_TRUTH,)
+OPTIONAL_TOPICS = (TOPIC_TRUTH, TOPIC_CHECKPOINT)
 #: the channels a log must register (a recorder registers all of them at the start)
 REQUIRED_TOPICS = tuple(spec.topic for spec in CHANNELS if spec.topic not in OPTIONAL_TOPICS)
 

@@ -13,7 +13,9 @@ builds the JSON messages of :mod:`replay.logformat` and writes the MCAP file wit
 ``mcap`` package.  The control thread never waits.  The parent process runs no extra thread.
 
 When the ring fills anyway.  Records are replay inputs or diagnostics.  Diagnostics are
-the simulator's truth (``/htv/truth``) and the events of :data:`DIAGNOSTIC_SOURCES` (the
+the simulator's truth (``/htv/truth``), the checkpoints (``/htv/checkpoint``, the pipeline's
+whole state once a second: a replay from cycle 0 does not need them, one restarting after
+a gap of a recovered log does) and the events of :data:`DIAGNOSTIC_SOURCES` (the
 ride loop's and the recorder's: deadline overruns, dropped samples, stop steps), which a
 replay neither reads nor compares; everything else — the cycles (raw samples, commands
 and all the pipeline computed), the supervisor's states and its events — is a replay
@@ -59,6 +61,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 from htv_ctrl.errors import ConfigError, LogFormatError
+from replay import checkpoint as cp
 from replay import logformat as lf
 from replay.ring import SlotRing, slots_for
 
@@ -143,16 +146,22 @@ _TRUTH_FIELDS = (("t", "d"), ("pitch", "d"), ("pitch_rate", "d"), ("speed", "d")
                  ("yaw_rate", "d"), ("fallen", "?"), ("slipping", "?"), ("bridge", "q"), ("duty_left", "d"),
                  ("duty_right", "d"), ("current_left", "d"), ("current_right", "d"))
 _TRUTH, _TruthRecord = _layout(*_HEADER_FIELDS, *_TRUTH_FIELDS)
+#: a checkpoint (replay.checkpoint): the cycle, the loop's state (``known`` bit 1: previous_seq, bit 2: best_ns
+#: are set), then the JSON of the state's layout (paths and struct codes) and the state's leaves packed by it
+_CHECKPOINT, _CheckpointRecord = _layout(*_HEADER_FIELDS, ("cycle", "Q"), ("previous_seq", "q"), ("best_ns", "q"),
+                                         ("last_t_ns", "q"), ("known", "B"), ("layout_len", "H"),
+                                         ("values_len", "H"))
 
-_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE, _KIND_TRUTH = 1, 2, 3, 4, 5
+_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE, _KIND_TRUTH, _KIND_CHECKPOINT = 1, 2, 3, 4, 5, 6
 _FIXED_SIZE = {_KIND_CYCLE: _CYCLE.size, _KIND_EVENT: _EVENT.size, _KIND_SUPERVISOR: _SUPERVISOR.size,
-               _KIND_CLOSE: _HEADER.size, _KIND_TRUTH: _TRUTH.size}
+               _KIND_CLOSE: _HEADER.size, _KIND_TRUTH: _TRUTH.size, _KIND_CHECKPOINT: _CHECKPOINT.size}
 _pack_cycle_into = _CYCLE.pack_into
 _CYCLE_SIZE = _CYCLE.size
 #: the channels of each record kind's messages (what a lost record costs, per channel)
 _KIND_TOPICS = {_KIND_CYCLE: (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
                               lf.TOPIC_COMMAND, lf.TOPIC_TIMING),
-                _KIND_EVENT: (lf.TOPIC_EVENTS,), _KIND_SUPERVISOR: (lf.TOPIC_SUPERVISOR,), _KIND_TRUTH: (lf.TOPIC_TRUTH,)}
+                _KIND_EVENT: (lf.TOPIC_EVENTS,), _KIND_SUPERVISOR: (lf.TOPIC_SUPERVISOR,), _KIND_TRUTH: (lf.TOPIC_TRUTH,),
+                _KIND_CHECKPOINT: (lf.TOPIC_CHECKPOINT,)}
 
 #: largest UTF-8 sizes of an event's / a supervisor state's strings [bytes]: a record takes at most 29 slots
 _TEXT_LIMITS = {"message": 3000, "name": 200, "file": 300, "mode": 200, "reason": 3000}
@@ -249,6 +258,7 @@ class Recorder:
         self._writer_status: dict = {"errors": 0, "last_error": "", "messages": 0}
         self._status_buffer = b""
         self._cycles = 0
+        self._checkpoint_layouts: dict[tuple, tuple[struct.Struct, bytes]] = {}  # by the state's types
         self._closed = False
         self._writer_gone = False
         # at least twice the largest record: one that must start past a padded end fits an empty ring
@@ -383,6 +393,46 @@ class Recorder:
             _TRUTH.pack_into(self._ring.buffer, at, _KIND_TRUTH, _TRUTH.size, self.drops, *truth)
         except (struct.error, TypeError) as err:
             self._local_error(f"truth at t={truth[0]!r} ns not recordable: {err}")
+            return
+        self._ring.publish()
+
+    def record_checkpoint(self, t_ns: int, state: PipelineState, loop: cp.LoopState) -> None:
+        """Record a checkpoint (``/htv/checkpoint``, :mod:`replay.checkpoint`): ``state``, the
+        pipeline state the next cycle recorded (:meth:`record_cycle`) starts from, and
+        ``loop``, the ride loop's carried state; at ``t_ns`` [ns].  A diagnostic, shed
+        first when the ring is full: the cycles hold everything a replay from cycle 0
+        needs.  The state's layout is worked out once per combination of types, so a
+        checkpoint costs the caller the walk over the state and one copy (see
+        docs/log-format.md).  Never blocks; a state that cannot be packed is counted in
+        :attr:`errors`."""
+        values: list = []
+        types: list = []
+        cp.flat_values(state, values, types)
+        key = tuple(types)
+        packing = self._checkpoint_layouts.get(key)
+        if packing is None:
+            try:
+                paths, codes = cp.layout(state)
+            except cp.CheckpointMismatch as err:
+                self._local_error(f"checkpoint at t={t_ns!r} ns not recordable: {err}")
+                return
+            packing = self._checkpoint_layouts[key] = (struct.Struct("<" + codes),
+                                                       json.dumps([paths, codes]).encode())
+        leaves, layout = packing
+        size = _CHECKPOINT.size + len(layout) + leaves.size
+        at = self._claim(size, _KIND_CHECKPOINT, t_ns, True)
+        if at < 0:
+            return
+        previous_seq, best_ns, last_t_ns = loop
+        known = int(previous_seq is not None) | int(best_ns is not None) << 1
+        buffer, after = self._ring.buffer, at + _CHECKPOINT.size
+        try:
+            _CHECKPOINT.pack_into(buffer, at, _KIND_CHECKPOINT, size, self.drops, t_ns, self._cycles,
+                                  previous_seq or 0, best_ns or 0, last_t_ns, known, len(layout), leaves.size)
+            buffer[after:after + len(layout)] = layout
+            leaves.pack_into(buffer, after + len(layout), *values)
+        except (struct.error, TypeError, ValueError) as err:
+            self._local_error(f"checkpoint at t={t_ns!r} ns not recordable: {err}")
             return
         self._ring.publish()
 
@@ -691,6 +741,7 @@ class _LogWriter:
         self.last_t_ns = 0
         self.closed_by_recorder = False
         self.errors_reported = 0
+        self.checkpoint_layouts: dict[bytes, tuple[list, struct.Struct]] = {}  # by the record's layout JSON
         #: the recording start [ns since 1970 UTC]: log times are on this wall clock (lf.clock_record)
         self.start_utc_ns = time.time_ns()
         self.log_time_offset_ns: int | None = None  # fixed by the first message
@@ -755,6 +806,8 @@ class _LogWriter:
             elif kind == _KIND_TRUTH:
                 r = _TruthRecord._make(_TRUTH.unpack_from(buffer, pos))
                 self.add(lf.TOPIC_TRUTH, t_ns, {"t_ns": t_ns, **{name: getattr(r, name) for name, _ in _TRUTH_FIELDS}})
+            elif kind == _KIND_CHECKPOINT:
+                self.checkpoint(buffer, pos, t_ns)
             elif kind == _KIND_SUPERVISOR:
                 r = _SupervisorRecord._make(_SUPERVISOR.unpack_from(buffer, pos))
                 mode, reason = _split(buffer, pos + _SUPERVISOR.size, (r.mode_len, r.reason_len))
@@ -764,6 +817,28 @@ class _LogWriter:
             self.last_t_ns = t_ns
             pos += size
         return pos
+
+    def checkpoint(self, buffer: bytearray, pos: int, t_ns: int) -> None:
+        """The /htv/checkpoint message of the checkpoint record at ``pos``."""
+        r = _CheckpointRecord._make(_CHECKPOINT.unpack_from(buffer, pos))
+        start = pos + _CHECKPOINT.size
+        layout = bytes(buffer[start:start + r.layout_len])
+        known = self.checkpoint_layouts.get(layout)
+        if known is None:
+            try:
+                paths, codes = json.loads(layout)
+                known = self.checkpoint_layouts[layout] = (paths, struct.Struct("<" + codes))
+            except (ValueError, TypeError, struct.error) as err:
+                raise LogFormatError(f"log writer got a checkpoint with a corrupt layout: {err}") from None
+        paths, leaves = known
+        if leaves.size != r.values_len:
+            raise LogFormatError(f"log writer got a checkpoint of {r.values_len} value bytes for a {leaves.size}-byte "
+                                 "layout")
+        values = leaves.unpack_from(buffer, start + r.layout_len)
+        self.add(lf.TOPIC_CHECKPOINT, t_ns, {
+            "cycle": r.cycle, "t_ns": t_ns, "state": cp.nested(paths, values),
+            "loop": {"previous_seq": r.previous_seq if r.known & 1 else None,
+                     "best_ns": r.best_ns if r.known & 2 else None, "last_t_ns": r.last_t_ns}}, r.cycle)
 
     def flush(self, fsync: bool) -> None:
         """Close the chunk in progress and hand everything to the OS; events on errors."""

@@ -40,12 +40,15 @@ from htv_ctrl.errors import ConfigError, DeviceFault, TransportError
 from htv_ctrl.supervisor import Fault, Mode, StopRequest
 from htv_hw.hal import Hal, Sample, Status
 from htv_hw.sequence import SequenceTracker, Step
+from replay.checkpoint import LoopState
 from replay.pipeline import Pipeline, PipelineOutput, PipelineState
 from replay.recorder import CycleTiming, Recorder
 
 DEADLINE_FRACTION = 0.1  # §4.3: control output within 10 % of the sampling interval
 #: how long a controlled stop may take before the loop cuts the motors [s of samples]
 DEFAULT_STOP_TIMEOUT_S = 15.0
+#: how often the recorder gets the pipeline's whole state (/htv/checkpoint), besides cycle 0 [s of samples]
+DEFAULT_CHECKPOINT_INTERVAL_S = 1.0
 #: the largest rate mismatch of the microcontroller's clock against the host's that
 #: :class:`Lateness` follows without reading it as lateness: 100 ppm (crystals are 20–50 ppm)
 CLOCK_DRIFT_PPM = 100
@@ -92,6 +95,15 @@ class Lateness:
             best = min(self._best_ns + (t_ns - self._last_t_ns) * CLOCK_DRIFT_PPM // 1_000_000, offset)
         self._best_ns, self._last_t_ns = best, t_ns
         return (offset - best) // self.period_ns
+
+    def carried(self) -> tuple[int | None, int]:
+        """What the measurement carries to the next sample: the smallest offset so far
+        [ns] (None before the first sample) and the last timestamp [ns]."""
+        return self._best_ns, self._last_t_ns
+
+    def resume(self, best_ns: int | None, last_t_ns: int) -> None:
+        """Go on from what :meth:`carried` gave (a replay restarting at a checkpoint)."""
+        self._best_ns, self._last_t_ns = best_ns, last_t_ns
 
 
 def percentile_us(sorted_ns: list[int], q: float) -> float:
@@ -183,20 +195,27 @@ class RideLoop:
     ``stream_lost_periods`` (see :meth:`_await_sample`).  ``stop_timeout_s``: the longest
     controlled stop [s of samples] before the motors are cut (module docstring).
     ``first_read_timeout_s``: how long to wait for the very first sample, before anything
-    is armed (default ``read_timeout_s``; longer lets the host start before the device)."""
+    is armed (default ``read_timeout_s``; longer lets the host start before the device).
+    ``checkpoint_interval_s``: with a recorder, the pipeline's whole state goes into the
+    log at cycle 0 and every this many seconds of samples (:meth:`Recorder.record_checkpoint`),
+    so a replay can restart after a gap in a recovered log."""
 
     def __init__(self, hal: Hal, pipeline: Pipeline, recorder: Recorder | None = None,
                  status: Callable[[str], None] | None = None, status_interval_s: float = 1.0,
                  read_timeout_s: float | None = None,
                  on_cycle: Callable[[int, PipelineOutput], None] | None = None,
                  disarm_on_log_error: bool = False, stop_timeout_s: float = DEFAULT_STOP_TIMEOUT_S,
-                 first_read_timeout_s: float | None = None) -> None:
+                 first_read_timeout_s: float | None = None,
+                 checkpoint_interval_s: float = DEFAULT_CHECKPOINT_INTERVAL_S) -> None:
         rate = pipeline.config.rate_hz
         if abs(hal.rate_hz - rate) > 1e-9 * rate:
             raise ConfigError(f"the backend samples at {hal.rate_hz:g} Hz but the controller is configured for "
                               f"{rate:g} Hz (rate_hz)")
         if not (math.isfinite(stop_timeout_s) and stop_timeout_s >= 0.0):
             raise ConfigError(f"the stop time must be a finite number of seconds >= 0, got {stop_timeout_s!r}")
+        if not (math.isfinite(checkpoint_interval_s) and checkpoint_interval_s > 0.0):
+            raise ConfigError(f"the checkpoint interval must be a finite number of seconds > 0, got "
+                              f"{checkpoint_interval_s!r}")
         self.hal = hal
         self.pipeline = pipeline
         self.recorder = recorder
@@ -208,6 +227,8 @@ class RideLoop:
         self.on_cycle = on_cycle
         self.disarm_on_log_error = disarm_on_log_error
         self.stop_timeout_s = stop_timeout_s
+        #: cycles from one checkpoint to the next [1]
+        self.checkpoint_every = max(1, round(checkpoint_interval_s * rate))
         self.deadline_ns = int(DEADLINE_FRACTION * 1e9 / rate)
         self.stats = RideStats()
         self.sequence = SequenceTracker()
@@ -321,6 +342,7 @@ class RideLoop:
             previous_arrival = 0
             state: PipelineState = pipeline.initial_state(sample)
             missed = dropped = 0
+            previous_seq = None  # the previous cycle's sample's, for a checkpoint
             mode = None
             worst = 0
             armed_once = False
@@ -340,6 +362,9 @@ class RideLoop:
                         break
                     stats.stop_cycles += 1
                 stats.samples_missed += missed
+                checkpoint = self.recorder is not None and stats.cycles % self.checkpoint_every == 0
+                if checkpoint:  # what this cycle starts from; recorded after the command is written
+                    before, carried = state, LoopState(previous_seq, *self.lateness.carried())
                 late = self.lateness.late_periods(sample.t_ns, arrival)
                 stats.max_late_periods = max(stats.max_late_periods, late)
                 out = pipeline.output(state, sample, missed, late, request)
@@ -354,10 +379,12 @@ class RideLoop:
                 timing = CycleTiming(arrival, written, arrival - previous_arrival if previous_arrival else 0,
                                      overrun)
                 if self.recorder is not None:
-                    before = time.perf_counter_ns()   # the recorder's real cost on this thread
+                    started_ns = time.perf_counter_ns()   # the recorder's real cost on this thread
+                    if checkpoint:
+                        self.recorder.record_checkpoint(sample.t_ns, before, carried)
                     self.recorder.record_cycle(sample.t_ns, sample, out, timing, state, missed, late, request,
                                                dropped)
-                    stats.record_ns.append(time.perf_counter_ns() - before)
+                    stats.record_ns.append(time.perf_counter_ns() - started_ns)
                 previous_mode = mode
                 if out.decision.events or out.decision.mode != mode:
                     self._log_decision(sample.t_ns, out, mode)
@@ -406,7 +433,7 @@ class RideLoop:
                                                  "(the recorder's ring was full)")
                         stop = "log error"
                         break
-                previous_arrival = arrival
+                previous_arrival, previous_seq = arrival, sample.seq
                 sample, arrival, missed, dropped = self._next_sample(sample, clock)
             stats.mode = mode.name if mode is not None else ""
         except (TransportError, DeviceFault) as err:
