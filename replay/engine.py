@@ -28,7 +28,7 @@ import gc
 import json
 import math
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from operator import itemgetter
 
 import numpy as np
@@ -36,6 +36,7 @@ import numpy as np
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
 from htv_hw.sequence import classify
+from replay import checkpoint as cp
 from replay import logformat as lf
 from replay.integrity import Finding, findings
 from replay.logreader import ChannelMessages, RideLog, Truncation
@@ -80,8 +81,9 @@ _TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_R
 
 Event = tuple[int, str, str]  # (level 0–5, name, message)
 
-#: why a stretch of a recovered log after a gap is not replayed: what the pipeline carries
-#: from cycle to cycle that the log does not hold
+#: why a stretch of a recovered log after a gap is not replayed when it holds no checkpoint
+#: (/htv/checkpoint; older logs have none): what the pipeline carries from cycle to cycle
+#: that the log does not hold there
 NO_RESTART_STATE = ("the log does not hold all the state the pipeline carries from cycle to cycle (among it the "
                     "Kalman filter's covariance, the supervisor's cycle counters, filtered battery voltage and "
                     "pushback integral), so no replay can restart there exactly")
@@ -92,23 +94,28 @@ class Stretch:
     """A readable stretch of a recovered log (``htv log recover``): the consecutive
     cycles ``first_cycle`` … ``first_cycle + cycles − 1`` whose every message was saved,
     from sample time ``start_ns`` to ``end_ns`` (the first and last cycle's
-    ``Sample.t_ns``) [ns].  Only the stretch from cycle 0 can be replayed exactly
-    (``restartable``): the pipeline starts there from its initial state; after a gap it
-    would need the state it carried across (:data:`NO_RESTART_STATE`)."""
+    ``Sample.t_ns``) [ns].  The stretch from cycle 0 replays from the pipeline's initial
+    state; a later one from its first ``checkpoint`` (a cycle; None when it holds none),
+    the state the ride logged there (:attr:`LoggedRide.restarts`).  ``why_not``: why it
+    cannot be restarted (no checkpoint, :data:`NO_RESTART_STATE`, or one whose fields
+    are not this code's), None when it can (``restartable``)."""
 
     first_cycle: int
     cycles: int
     start_ns: int
     end_ns: int
+    checkpoint: int | None = None
+    why_not: str | None = None
 
     @property
     def restartable(self) -> bool:
-        return self.first_cycle == 0
+        return self.why_not is None
 
     def to_dict(self) -> dict:
+        """JSON form; ``replayed``: replayed with the ride itself (the stretch from cycle 0)."""
         return {"first_cycle": self.first_cycle, "cycles": self.cycles, "start_ns": self.start_ns,
-                "end_ns": self.end_ns, "replayed": self.restartable,
-                "why_not": None if self.restartable else NO_RESTART_STATE}
+                "end_ns": self.end_ns, "checkpoint": self.checkpoint, "replayed": self.first_cycle == 0,
+                "why_not": self.why_not}
 
 
 @dataclass
@@ -129,7 +136,12 @@ class LoggedRide:
     ``excitation`` (:class:`~replay.identify.Excitation` of an identification ride, else None);
     for a recovered log with gaps (:func:`replay.recover.recovery_gaps`), its ``gaps``
     and all its readable ``stretches`` (:class:`Stretch`), of which this ride holds the
-    first, from cycle 0 (both empty for a log without gaps)."""
+    first, from cycle 0 (both empty for a log without gaps), and ``restarts`` {a later
+    stretch's first cycle: the LoggedRide of that stretch from its checkpoint on}.
+    ``first_cycle``: the cycle the lists start at (0, or a restart's checkpoint cycle);
+    ``start``: a restart's (PipelineState, :class:`~replay.checkpoint.LoopState`) from
+    its checkpoint (None: the initial state); ``checkpoints`` {index: /htv/checkpoint
+    message} of the cycles this ride holds, compared with the replayed state."""
 
     path: str
     config: object
@@ -148,6 +160,10 @@ class LoggedRide:
     excitation: object = None
     gaps: tuple[Gap, ...] = ()
     stretches: tuple[Stretch, ...] = ()
+    restarts: dict[int, "LoggedRide"] = field(default_factory=dict)
+    first_cycle: int = 0
+    start: tuple | None = None
+    checkpoints: dict[int, dict] = field(default_factory=dict)
 
     @property
     def cycles(self) -> int:
@@ -166,7 +182,9 @@ class ReplayResult:
     ``events[cycle]`` (the supervisor's events, (level, name, message)); and
     ``expected_missed[cycle]``, the samples missed the sequence numbers give [1], and
     ``expected_late[cycle]``, the periods late the timestamps and logged arrival times
-    give (:class:`replay.ride.Lateness`) [1]."""
+    give (:class:`replay.ride.Lateness`) [1]; ``states`` {cycle: (PipelineState,
+    :class:`~replay.checkpoint.LoopState`)} the replay started those cycles from, at the
+    cycles of the ride's checkpoints."""
 
     t_ns: list[int]
     values: dict[str, tuple]
@@ -176,6 +194,7 @@ class ReplayResult:
     events: dict[int, list[Event]]
     expected_missed: list[int]
     expected_late: list[int] = field(default_factory=list)
+    states: dict[int, tuple] = field(default_factory=dict)
 
     @property
     def cycles(self) -> int:
@@ -208,8 +227,10 @@ class CheckReport:
     ``first_by_field`` {field: its first :class:`Mismatch`},
     ``max_abs_diff`` (the largest |logged − recomputed| over numeric fields; inf where
     one side is NaN and the other not), ``first_mismatch`` (:class:`Mismatch` or None),
-    ``truncated_at`` (where an unreadable log stopped, or None) and ``findings``, what is
-    wrong with the logged inputs themselves (:mod:`replay.integrity`)."""
+    ``truncated_at`` (where an unreadable log stopped, or None), ``findings``, what is
+    wrong with the logged inputs themselves (:mod:`replay.integrity`), and
+    ``first_cycle``, the cycle compared first (a stretch restarted at its checkpoint; cycle
+    numbers in mismatches and findings count from the log's start)."""
 
     path: str
     cycles: int
@@ -220,6 +241,7 @@ class CheckReport:
     first_mismatch: Mismatch | None
     truncated_at: Truncation | None
     findings: tuple[Finding, ...] = ()
+    first_cycle: int = 0
 
     @property
     def exact(self) -> bool:
@@ -229,7 +251,8 @@ class CheckReport:
     def to_dict(self) -> dict:
         """The JSON form ``htv replay --check --json`` prints."""
         t = self.truncated_at
-        return {"path": self.path, "cycles": self.cycles, "mismatches": self.mismatches,
+        return {"path": self.path, "first_cycle": self.first_cycle, "cycles": self.cycles,
+                "mismatches": self.mismatches,
                 "mismatched_fields": dict(self.mismatched_fields),
                 "first_by_field": {name: m.to_dict() for name, m in self.first_by_field.items()},
                 "max_abs_diff": _jsonable(self.max_abs_diff),
@@ -333,48 +356,53 @@ def _rows(path: str, topic: str, channel: ChannelMessages) -> tuple[list, tuple 
     raise AssertionError("a message failed to read once and not again")
 
 
-def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_positions: np.ndarray) -> list[tuple]:
+def _order_problems(path: str, channels: dict[str, ChannelMessages], sample_positions: np.ndarray,
+                    first_cycle: int = 0) -> list[tuple]:
     """The first message out of cycle order (position, rank, text) of each per-cycle
-    channel: each channel's messages must be cycles 0, 1, 2, … (:func:`_cycle_problem`)
-    and each other per-cycle message follow its cycle's sample, in channel order."""
+    channel: each channel's messages must be cycles ``first_cycle`` (0 but for a stretch
+    of a recovered log restarted at a checkpoint), ``first_cycle + 1``, …
+    (:func:`_cycle_problem`) and each other per-cycle message follow its cycle's sample,
+    in channel order."""
     problems = [problem for topic in (lf.TOPIC_SAMPLE, *_ROW_OF)
-                if (problem := _cycle_problem(path, topic, channels[topic])) is not None]
+                if (problem := _cycle_problem(path, topic, channels[topic], first_cycle)) is not None]
     if problems:  # a broken cycle sequence puts every message after it out of place: name the break itself
         return problems
     for topic in _ROW_OF:
         channel = channels[topic]
         cycle = np.searchsorted(sample_positions, channel.positions) - 1  # the last sample's before each
-        out_of_place = (np.asarray(channel.sequences, dtype=np.int64) != cycle) | (cycle != np.arange(cycle.size))
+        out_of_place = ((np.asarray(channel.sequences, dtype=np.int64) != cycle + first_cycle)
+                        | (cycle != np.arange(cycle.size)))
         if out_of_place.any():
             j = int(np.argmax(out_of_place))
             problems.append((channel.positions[j], _OUT_OF_ORDER,
                              f"ride log {path}: a {topic} message of cycle {channel.sequences[j]} out of place "
-                             f"(after the sample of cycle {cycle[j]})"))
+                             f"(after the sample of cycle {first_cycle + cycle[j]})"))
     return problems
 
 
-def _cycle_problem(path: str, topic: str, channel: ChannelMessages) -> tuple | None:
-    """The first break (position, rank, text) in the cycle numbers 0, 1, 2, … of a
-    per-cycle channel's messages (their MCAP sequence numbers), named as what it is: a
-    duplicated message (or a second, different one for a cycle), two messages out of
-    order, or cycles the recorder dropped; None when there is none."""
+def _cycle_problem(path: str, topic: str, channel: ChannelMessages, first_cycle: int = 0) -> tuple | None:
+    """The first break (position, rank, text) in the cycle numbers ``first_cycle``,
+    ``first_cycle + 1``, … of a per-cycle channel's messages (their MCAP sequence
+    numbers), named as what it is: a duplicated message (or a second, different one for a
+    cycle), two messages out of order, or cycles the recorder dropped; None when there is
+    none."""
     sequences = channel.sequences
-    if sequences == list(range(len(sequences))):
+    if sequences == list(range(first_cycle, first_cycle + len(sequences))):
         return None
-    k = next(k for k, sequence in enumerate(sequences) if sequence != k)
-    cycle, times = sequences[k], channel.log_times
-    where = f"ride log {path}: the {topic} message of cycle {cycle} at log time {times[k]} ns"
+    k = next(k for k, sequence in enumerate(sequences, start=first_cycle) if sequence != k)
+    cycle, times, at = sequences[k - first_cycle], channel.log_times, k - first_cycle
+    where = f"ride log {path}: the {topic} message of cycle {cycle} at log time {times[at]} ns"
     if cycle < k:
         j = sequences.index(cycle)
-        what = "a duplicated message" if channel.data[j] == channel.data[k] else "a second, different message"
+        what = "a duplicated message" if channel.data[j] == channel.data[at] else "a second, different message"
         text = f"{where} comes again after cycle {k - 1} ({what}; the first at log time {times[j]} ns)"
-    elif k in sequences[k + 1:]:
-        j = sequences.index(k, k + 1)
+    elif k in sequences[at + 1:]:
+        j = sequences.index(k, at + 1)
         text = f"{where} comes before the one of cycle {k} at log time {times[j]} ns (messages out of order)"
     else:
         text = (f"ride log {path} lacks {topic} messages of cycles {k}–{cycle - 1} (the recorder dropped them): "
                 "an exact rerun needs every cycle")
-    return channel.positions[k], _OUT_OF_ORDER, text
+    return channel.positions[at], _OUT_OF_ORDER, text
 
 
 @contextmanager
@@ -419,9 +447,11 @@ def data_ends(ride: LoggedRide) -> dict | None:
             "text": f"data ends at {end_s:.3f} s (recovered log; gap{'s' if len(gaps) != 1 else ''} {spans}{unused})"}
 
 
-def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int) -> tuple[Stretch, ...]:
+def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int,
+               checkpoints: dict[int, dict]) -> tuple[Stretch, ...]:
     """The readable stretches of a recovered log with ``gaps`` from its sample channel
-    ``samples`` (MCAP sequence = cycle); ``offset_ns`` is log time − sample time [ns].
+    ``samples`` (MCAP sequence = cycle); ``offset_ns`` is log time − sample time [ns];
+    each later one with its first of the cycles of ``checkpoints``, or why it has none.
     A gap's log times are those of the last message read before it and the first after,
     and a cycle's messages share its log time (docs/log-format.md), so the cycles wholly
     read are those strictly between one gap's last time and the next one's first."""
@@ -439,8 +469,12 @@ def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int) 
         index = np.flatnonzero(inside)
         if index.size:
             first, last = int(index[0]), int(index[-1])
-            stretches.append(Stretch(samples.sequences[first], index.size, samples.log_times[first] - offset_ns,
-                                     samples.log_times[last] - offset_ns))
+            cycle = samples.sequences[first]
+            checkpoint = None if cycle == 0 else \
+                min((k for k in checkpoints if cycle <= k < cycle + index.size), default=None)
+            stretches.append(Stretch(cycle, index.size, samples.log_times[first] - offset_ns,
+                                     samples.log_times[last] - offset_ns, checkpoint,
+                                     NO_RESTART_STATE if cycle and checkpoint is None else None))
     return tuple(stretches)
 
 
@@ -452,51 +486,63 @@ def _before(channel: ChannelMessages, log_time_ns: int | None) -> ChannelMessage
     return ChannelMessages(*(column[:n] for column in channel))
 
 
-@_collector_paused()
-def load_ride(log: RideLog) -> LoggedRide:
-    """The replay inputs and logged outputs of ``log``, in one pass (see the module
-    docstring): the channels are read whole and decoded channel by channel.  Raises
-    :class:`~htv_ctrl.errors.LogFormatError` (one line, on the first message at fault in
-    file order) for a log without a complete cycle, with missing fields or messages, or
-    whose cycles are not consecutive, or of an older format than this htv replays."""
-    path = str(log.path)
-    if log.format_version < lf.FORMAT_VERSION:
-        raise LogFormatError(f"ride log {path} has log format version {log.format_version}: a replay needs version "
-                             f"{lf.FORMAT_VERSION} (docs/log-format.md); record the ride again")
+def _between(channel: ChannelMessages, first_ns: int, last_ns: int) -> ChannelMessages:
+    """The messages of ``channel`` with log times from ``first_ns`` to ``last_ns`` [ns], both included."""
+    times = np.asarray(channel.log_times, dtype=np.int64)
+    index = np.flatnonzero((times >= first_ns) & (times <= last_ns)).tolist()
+    return ChannelMessages(*([column[i] for i in index] for column in channel))
+
+
+def _checkpoints(path: str, channel: ChannelMessages | None) -> dict[int, dict]:
+    """{cycle (the MCAP sequence): message} of the /htv/checkpoint channel (empty for a
+    log without one)."""
+    if channel is None:
+        return {}
     try:
-        config, devices = log.controller_config(), log.device_set()
-    except ConfigError as err:
-        raise LogFormatError(f"ride log {path}: its stored configuration is invalid: {err}") from None
-    ride = LoggedRide(path, config, devices, excitation=_excitation(log))
-    channels = log.read_channels(_TOPICS)
-    ride.truncated_at = log.truncated_at
-    ride.gaps = tuple(recovery_gaps(log))
-    if ride.gaps:  # a recovered log: replay its first stretch, the messages before the first gap
-        ride.stretches = _stretches(channels[lf.TOPIC_SAMPLE], ride.gaps, log.log_time_offset_ns)
-        if not ride.stretches or not ride.stretches[0].restartable:
-            raise LogFormatError(f"ride log {path}: its first gap ({ride.gaps[0]}) leaves no readable stretch from "
-                                 f"cycle 0, where a replay starts; after a gap {NO_RESTART_STATE}")
-        channels = {topic: _before(channel, ride.gaps[0].before_log_ns) for topic, channel in channels.items()}
+        return dict(zip(channel.sequences, lf.decode_messages(channel.data)))
+    except LogFormatError as err:
+        raise LogFormatError(f"ride log {path}: a {lf.TOPIC_CHECKPOINT} message: {err}") from None
+
+
+def _restart_state(ride: LoggedRide, message: dict) -> tuple:
+    """The (PipelineState, LoopState) of the checkpoint ``message`` at ``ride``'s first
+    cycle, in the classes of this code's pipeline for the ride's configuration; raises
+    CheckpointMismatch naming what does not fit."""
+    template = ride_pipeline(ride.config, ride.excitation, ride.devices).initial_state(ride.samples[0])
+    loop = message.get("loop")
+    if not isinstance(loop, dict) or set(loop) != set(cp.LoopState._fields):
+        raise cp.CheckpointMismatch(f"the checkpoint's loop fields are not {', '.join(cp.LoopState._fields)}")
+    return cp.rebuild(template, message.get("state")), cp.LoopState(**loop)
+
+
+def _load(ride: LoggedRide, channels: dict[str, ChannelMessages], checkpoints: dict[int, dict],
+          first_cycle: int = 0) -> LoggedRide:
+    """``ride`` (path, configuration, devices, excitation and truncation set) filled from
+    ``channels``, whose per-cycle messages are cycles ``first_cycle``, ``first_cycle +
+    1``, …: the whole log, its first stretch, or a later stretch from its checkpoint at
+    ``first_cycle`` (``ride.start`` then, from ``checkpoints``; CheckpointMismatch for
+    one that does not fit this code)."""
+    path = ride.path
     rows, problems = {}, []
     for topic in _TOPICS:
         rows[topic], problem = _rows(path, topic, channels[topic])
         problems += [problem] if problem else []
     sample_positions = np.asarray(channels[lf.TOPIC_SAMPLE].positions, dtype=np.int64)
-    problems += _order_problems(path, channels, sample_positions)
+    problems += _order_problems(path, channels, sample_positions, first_cycle)
     if problems:
         raise LogFormatError(min(problems)[2])
     cycles = len(rows[lf.TOPIC_SAMPLE])
     complete = min([cycles] + [len(rows[topic]) for topic in _ROW_OF])
     if ride.truncated_at is None and complete < cycles:
         lacking = next(topic for topic in _ROW_OF if len(rows[topic]) == complete)
-        raise LogFormatError(f"ride log {path}: cycle {complete} has no {lacking} message")
+        raise LogFormatError(f"ride log {path}: cycle {first_cycle + complete} has no {lacking} message")
     if ride.truncated_at is not None:
         # the last cycle's supervisor messages and events may lie beyond the break: leave it out
         complete = max(complete - 1, 0)
     def by_cycle(topic: str) -> list[tuple[int, tuple]]:
         """(cycle, row) of the complete cycles' messages: each belongs to the last sample before it."""
         cycles = np.searchsorted(sample_positions, channels[topic].positions) - 1
-        return [(int(k), row) for k, row in zip(cycles, rows[topic]) if row is not None and k < complete]
+        return [(int(k), row) for k, row in zip(cycles, rows[topic]) if row is not None and 0 <= k < complete]
 
     ride.supervisor = dict(by_cycle(lf.TOPIC_SUPERVISOR))
     for k, event in by_cycle(lf.TOPIC_EVENTS):
@@ -516,6 +562,59 @@ def load_ride(log: RideLog) -> LoggedRide:
     for name in OPTIONAL_FIELDS:
         if ride.values[name][0] is None:  # recorded before the field
             del ride.values[name]
+    ride.first_cycle = first_cycle
+    ride.checkpoints = {k - first_cycle: message for k, message in checkpoints.items()
+                        if first_cycle <= k < first_cycle + complete}
+    if first_cycle:
+        ride.start = _restart_state(ride, ride.checkpoints[0])
+    return ride
+
+
+@_collector_paused()
+def load_ride(log: RideLog) -> LoggedRide:
+    """The replay inputs and logged outputs of ``log``, in one pass (see the module
+    docstring): the channels are read whole and decoded channel by channel; of a
+    recovered log, every later stretch with a checkpoint too (``restarts``).  Raises
+    :class:`~htv_ctrl.errors.LogFormatError` (one line, on the first message at fault in
+    file order) for a log without a complete cycle, with missing fields or messages, or
+    whose cycles are not consecutive, or of an older format than this htv replays."""
+    path = str(log.path)
+    if log.format_version < lf.FORMAT_VERSION:
+        raise LogFormatError(f"ride log {path} has log format version {log.format_version}: a replay needs version "
+                             f"{lf.FORMAT_VERSION} (docs/log-format.md); record the ride again")
+    try:
+        config, devices = log.controller_config(), log.device_set()
+    except ConfigError as err:
+        raise LogFormatError(f"ride log {path}: its stored configuration is invalid: {err}") from None
+
+    def new_ride() -> LoggedRide:
+        return LoggedRide(path, config, devices, truncated_at=log.truncated_at, excitation=excitation)
+
+    excitation = _excitation(log)
+    channels = log.read_channels(_TOPICS + ((lf.TOPIC_CHECKPOINT,) if lf.TOPIC_CHECKPOINT in log.channels else ()))
+    checkpoints = _checkpoints(path, channels.pop(lf.TOPIC_CHECKPOINT, None))
+    gaps = tuple(recovery_gaps(log))
+    if not gaps:
+        return _load(new_ride(), channels, checkpoints)
+    # a recovered log: the ride is its first stretch, the messages before the first gap
+    stretches = list(_stretches(channels[lf.TOPIC_SAMPLE], gaps, log.log_time_offset_ns, checkpoints))
+    if not stretches or stretches[0].first_cycle != 0:
+        raise LogFormatError(f"ride log {path}: its first gap ({gaps[0]}) leaves no readable stretch from "
+                             f"cycle 0, where a replay starts; after a gap {NO_RESTART_STATE}")
+    ride = _load(new_ride(), {topic: _before(channel, gaps[0].before_log_ns) for topic, channel in channels.items()},
+                 checkpoints)
+    for number, stretch in enumerate(stretches[1:], start=1):
+        if stretch.checkpoint is None:
+            continue
+        try:
+            first_ns = checkpoints[stretch.checkpoint]["t_ns"] + log.log_time_offset_ns
+            window = {topic: _between(channel, first_ns, stretch.end_ns + log.log_time_offset_ns)
+                      for topic, channel in channels.items()}
+            ride.restarts[stretch.first_cycle] = _load(new_ride(), window, checkpoints, stretch.checkpoint)
+        except (cp.CheckpointMismatch, KeyError, TypeError) as err:
+            stretches[number] = replace(stretch, why_not=f"its checkpoint at cycle {stretch.checkpoint} does not fit "
+                                                         f"this code's pipeline state: {err}")
+    ride.gaps, ride.stretches = gaps, tuple(stretches)
     return ride
 
 
@@ -565,7 +664,12 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     compensation would subtract an acceleration the vehicle never had, and a changed
     gain would read as tilt.  The supervisor's speed estimate (from the replayed wheel
     speed commands, (34)/(35)) is not replaced: pushback in a what-if acts on the speed
-    the changed controller commanded."""
+    the changed controller commanded.
+
+    A ride restarted at a checkpoint (``ride.start``, a stretch of a recovered log)
+    starts from the logged state instead of the initial one.  At every cycle of
+    ``ride.checkpoints`` the state the cycle starts from is kept
+    (:attr:`ReplayResult.states`), for :func:`compare`."""
     config = ride.config if config is None else config
     devices = ride.devices if devices is None else devices
     pipeline = ride_pipeline(config, ride.excitation, devices)
@@ -578,11 +682,14 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     modes, reasons, fault_flags, expected = [None] * n, [None] * n, [0] * n, [0] * n
     events: dict[int, list[Event]] = {}
     output, advance = pipeline.output, pipeline.advance
-    state = pipeline.initial_state(samples[0])
+    state, loop = ride.start if ride.start is not None else (pipeline.initial_state(samples[0]), None)
     with_logged_motion = _logged_motion_setter(state)
-    previous_seq = None
+    previous_seq = previous_seq_at_start = None if loop is None else loop.previous_seq
+    states, kept = {}, ride.checkpoints
     for k in progress(range(n), n, "replay", "cycle", show_progress):
         sample = samples[k]
+        if k in kept:
+            states[k] = state
         expected[k] = classify(previous_seq, sample.seq).missed
         previous_seq = sample.seq
         if open_loop and k:
@@ -606,9 +713,18 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
         else:
             reasons[k] = ""
     lateness = Lateness(round(1e9 / ride.config.rate_hz))  # as the ride loop measured it
-    expected_late = list(map(lateness.late_periods, [s.t_ns for s in samples], ride.arrival_ns))
-    return ReplayResult([s.t_ns for s in samples], dict(zip(FIELDS, zip(*rows))), modes, reasons, fault_flags,
-                        events, expected, expected_late)
+    if loop is not None:
+        lateness.resume(loop.best_ns, loop.last_t_ns)
+    t_ns = [s.t_ns for s in samples]
+    expected_late: list[int] = []
+    starts = sorted({0, *kept})
+    for k, until in zip(starts, [*starts[1:], n]):  # the loop's state kept at each checkpoint's cycle
+        if k in kept:
+            states[k] = (states[k], cp.LoopState(samples[k - 1].seq if k else previous_seq_at_start,
+                                                 *lateness.carried()))
+        expected_late += map(lateness.late_periods, t_ns[k:until], ride.arrival_ns[k:until])
+    return ReplayResult(t_ns, dict(zip(FIELDS, zip(*rows))), modes, reasons, fault_flags,
+                        events, expected, expected_late, states)
 
 
 # -- comparing ----------------------------------------------------------------------------
@@ -640,10 +756,12 @@ def largest_abs_diff(a, b) -> float:
 
 class _Tally:
     """Mismatch counting: per field, the first one overall (lowest cycle, then field
-    order) and per field, the largest numeric difference."""
+    order) and per field, the largest numeric difference.  Cycles are given as indexes
+    into ``t_ns`` and reported from ``first_cycle`` on."""
 
-    def __init__(self, t_ns: list[int]) -> None:
+    def __init__(self, t_ns: list[int], first_cycle: int = 0) -> None:
         self.t_ns = t_ns
+        self.first_cycle = first_cycle
         self.count = 0
         self.by_field: dict[str, int] = {}
         self.first: Mismatch | None = None
@@ -651,18 +769,19 @@ class _Tally:
         self.first_by_field: dict[str, Mismatch] = {}
         self.max_abs_diff = 0.0
 
-    def add(self, cycle: int, name: str, logged, recomputed, order: int) -> None:
+    def add(self, index: int, name: str, logged, recomputed, order: int) -> None:
+        cycle, t_ns = self.first_cycle + index, self.t_ns[index]
         self.count += 1
         self.by_field[name] = self.by_field.get(name, 0) + 1
         mismatch = None
         if name not in self.first_by_field or cycle < self.first_by_field[name].cycle:
-            mismatch = Mismatch(cycle, self.t_ns[cycle], name, logged, recomputed)
+            mismatch = Mismatch(cycle, t_ns, name, logged, recomputed)
             self.first_by_field[name] = mismatch
         diff = abs_diff(logged, recomputed)
         if diff is not None and diff > self.max_abs_diff:
             self.max_abs_diff = diff
         if self.first is None or (cycle, order) < self._first_key:
-            self.first = mismatch or Mismatch(cycle, self.t_ns[cycle], name, logged, recomputed)
+            self.first = mismatch or Mismatch(cycle, t_ns, name, logged, recomputed)
             self._first_key = (cycle, order)
 
 
@@ -675,7 +794,7 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     n = ride.cycles
     if result.cycles != n:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {n}")
-    tally = _Tally(result.t_ns)
+    tally = _Tally(result.t_ns, ride.first_cycle)
     if ride.samples_missed != result.expected_missed:
         for k, (logged, recomputed) in enumerate(zip(ride.samples_missed, result.expected_missed)):
             if logged != recomputed:
@@ -697,7 +816,8 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     order = len(FIELDS) + 1
     modes = result.modes
     changes = sorted(k for k in ride.supervisor if 0 <= k < n)
-    logged_modes = [None] * n  # the logged mode of every cycle: the last change's
+    # the logged mode of every cycle: the last change's (before the first, a restart's: its checkpoint's)
+    logged_modes = [None if ride.start is None else ride.start[0].supervisor.mode.name] * n
     for k, until in zip(changes, changes[1:] + [n]):
         logged_modes[k:until] = [ride.supervisor[k][0]] * (until - k)
     found = []  # (cycle, rank within the cycle, field, logged, recomputed)
@@ -716,10 +836,31 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
         logged_events, recomputed_events = ride.events.get(k, []), result.events.get(k, [])
         if logged_events != recomputed_events:
             tally.add(k, "events", logged_events, recomputed_events, order + 3)
+    for k in sorted(ride.checkpoints):
+        name, logged, recomputed = _checkpoint_mismatch(ride.checkpoints[k], *result.states[k])
+        if name is not None:
+            tally.add(k, name, logged, recomputed, order + 4)
     found = findings(ride.samples, round(1e9 / ride.config.rate_hz), ride.late_periods, ride.stop_requests,
-                     ride.intact)
+                     ride.intact, ride.first_cycle)
     return CheckReport(ride.path, n, tally.count, tally.by_field, tally.first_by_field, tally.max_abs_diff,
-                       tally.first, ride.truncated_at, tuple(found))
+                       tally.first, ride.truncated_at, tuple(found), ride.first_cycle)
+
+
+def _checkpoint_mismatch(message: dict, state, loop: cp.LoopState) -> tuple:
+    """The first field (``checkpoint.state.…`` or ``checkpoint.loop.…``, in field order) in
+    which the logged checkpoint ``message`` differs from the replayed ``state`` and
+    ``loop`` (``==``, NaN equal to NaN), with both values; (None, None, None) when none
+    does.  Only the fields both have are compared: a log recorded by code whose states
+    had other fields is checked on the ones it shares with this code's."""
+    for part, replayed in (("state", cp.as_dict(state)), ("loop", loop._asdict())):
+        logged = message.get(part)
+        logged = cp.leaves(logged) if isinstance(logged, dict) else {}
+        for path, b in cp.leaves(replayed).items():
+            if path in logged:
+                a = logged[path]
+                if not (a == b or (a != a and b != b)):
+                    return f"checkpoint.{part}.{path}", a, b
+    return None, None, None
 
 
 def check(log: RideLog, config=None, devices=None) -> CheckReport:

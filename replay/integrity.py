@@ -75,10 +75,11 @@ def _all_plausible(samples: list[Sample], period_ns: int, late_periods: list[int
 
 
 def findings(samples: list[Sample], period_ns: int, late_periods: list[int], stop_requests: list[int],
-             intact: list[bool]) -> list[Finding]:
+             intact: list[bool], first_cycle: int = 0) -> list[Finding]:
     """Every integrity finding of the logged ``samples`` (sample period ``period_ns``
     [ns]), the loop's logged inputs and whether each sample message matched its
-    checksum (``intact``), in cycle order (module docstring)."""
+    checksum (``intact``), in cycle order (module docstring); the samples are those of
+    cycles ``first_cycle``, ``first_cycle + 1``, … (a stretch of a recovered log)."""
     if _all_plausible(samples, period_ns, late_periods, stop_requests, intact):
         return []
     found: list[Finding] = []
@@ -90,7 +91,7 @@ def findings(samples: list[Sample], period_ns: int, late_periods: list[int], sto
         c = sequence.step(s.seq)
 
         def add(kind: str, text: str) -> None:
-            found.append(Finding(k, s.t_ns, kind, f"cycle {k}: {text}"))
+            found.append(Finding(first_cycle + k, s.t_ns, kind, f"cycle {first_cycle + k}: {text}"))
 
         if not intact[k]:
             add("checksum", "the sample message does not match its checksum (crc): changed after it was recorded")
