@@ -160,14 +160,37 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
         report_started = time.perf_counter()
         files = report.write_report(ride, config, result, task.report, filter_runs)["files"]
         summary["report"] = {"dir": task.report, "files": files, "report_s": time.perf_counter() - report_started}
-    if ride.gaps:  # a recovered log: the stretch replayed is the first; say what the others are
-        outcome["stretches"] = [stretch.to_dict() for stretch in ride.stretches]
+    if ride.gaps:  # a recovered log: the stretch replayed is the first; --check the others from their checkpoints
+        outcome["stretches"] = [_stretch_result(ride, stretch, config, task.check) for stretch in ride.stretches]
         outcome["gaps"] = [{**gap.to_dict(), "text": str(gap)} for gap in ride.gaps]
+        if task.check and not all(s.get("exact", True) for s in outcome["stretches"]):
+            outcome["exact"], outcome["status"] = False, max(outcome["status"], 1)
     if ride.truncated_at is not None:
         outcome["status"] = 2
         outcome["error"] = (f"ride log {ride.path} stops early, replayed up to cycle {ride.cycles}: "
                             f"{ride.truncated_at}")
     return outcome
+
+
+def _stretch_result(ride, stretch, config, check: bool) -> dict:
+    """A recovered log's ``stretch`` as JSON; with ``check``, a later one that has a
+    usable checkpoint is replayed from it and compared (``replayed``, ``checked_from_cycle``,
+    ``cycles_checked``, ``exact``, ``mismatches``, ``first_mismatch``, ``findings``)."""
+    from replay import engine
+
+    out = stretch.to_dict()
+    restart = ride.restarts.get(stretch.first_cycle)
+    if restart is None:
+        return out
+    if not check:
+        out["why_not"] = "a what-if replays the stretch from cycle 0 only (--check checks this one from its checkpoint)"
+        return out
+    report = engine.compare(restart, engine.replay(restart, config))
+    out.update({"replayed": True, "checked_from_cycle": restart.first_cycle, "cycles_checked": report.cycles,
+                "exact": report.exact, "mismatches": report.mismatches,
+                "first_mismatch": report.first_mismatch.to_dict() if report.first_mismatch else None,
+                "findings": [f.to_dict() for f in report.findings]})
+    return out
 
 
 # -- runners --------------------------------------------------------------------------------

@@ -16,9 +16,11 @@ the logged ones with ``==`` (NaN equal to NaN) and checks the logged inputs' int
 A truncated log replays up to its last complete cycle (``LoggedRide.truncated_at`` says
 where the file stops); a recovered log with gaps (``htv log recover``) replays its readable
 stretch from cycle 0 (:class:`Stretch`; ``LoggedRide.stretches`` lists all of them and
-``LoggedRide.gaps`` the gaps; a later stretch cannot be restarted exactly,
-:data:`NO_RESTART_STATE`); a log whose per-cycle messages are not cycles 0, 1, 2, … (the
-recorder dropped some, or a message is duplicated or out of order) cannot be rerun
+``LoggedRide.gaps`` the gaps); a later stretch restarts at its first checkpoint
+(``/htv/checkpoint``, :mod:`replay.checkpoint`; ``LoggedRide.restarts``) and cannot be
+restarted exactly without one (:data:`NO_CHECKPOINT`); a log whose per-cycle messages are
+not cycles 0, 1, 2, … (the recorder dropped some, or a message is duplicated or out of
+order) cannot be rerun
 exactly and raises :class:`~htv_ctrl.errors.LogFormatError` naming what was found.
 """
 
@@ -87,6 +89,9 @@ Event = tuple[int, str, str]  # (level 0–5, name, message)
 NO_RESTART_STATE = ("the log does not hold all the state the pipeline carries from cycle to cycle (among it the "
                     "Kalman filter's covariance, the supervisor's cycle counters, filtered battery voltage and "
                     "pushback integral), so no replay can restart there exactly")
+#: why a later stretch without a checkpoint is not replayed
+NO_CHECKPOINT = (f"no checkpoint ({lf.TOPIC_CHECKPOINT}, the pipeline's whole state) in it, and without one "
+                 + NO_RESTART_STATE)
 
 
 @dataclass(frozen=True)
@@ -97,7 +102,7 @@ class Stretch:
     ``Sample.t_ns``) [ns].  The stretch from cycle 0 replays from the pipeline's initial
     state; a later one from its first ``checkpoint`` (a cycle; None when it holds none),
     the state the ride logged there (:attr:`LoggedRide.restarts`).  ``why_not``: why it
-    cannot be restarted (no checkpoint, :data:`NO_RESTART_STATE`, or one whose fields
+    cannot be restarted (no checkpoint, :data:`NO_CHECKPOINT`, or one whose fields
     are not this code's), None when it can (``restartable``)."""
 
     first_cycle: int
@@ -474,7 +479,7 @@ def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int,
                 min((k for k in checkpoints if cycle <= k < cycle + index.size), default=None)
             stretches.append(Stretch(cycle, index.size, samples.log_times[first] - offset_ns,
                                      samples.log_times[last] - offset_ns, checkpoint,
-                                     NO_RESTART_STATE if cycle and checkpoint is None else None))
+                                     NO_CHECKPOINT if cycle and checkpoint is None else None))
     return tuple(stretches)
 
 

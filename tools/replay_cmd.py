@@ -9,10 +9,11 @@ compared and the largest difference; exit status 0 on an exact match, 1 on any m
 or finding (naming the first cycle and field that differ), 2 for a log that cannot be
 read (a duplicated or reordered message is named as such) — a truncated one is still
 replayed up to its last complete cycle and the line says where it stopped.  A recovered
-log with gaps (``htv log recover``) is checked over its readable stretch from cycle 0; every
-stretch and gap is listed in sample time, each later stretch marked not checked (the log
-does not hold the state to restart the pipeline there exactly; ``stretches``, ``gaps`` in
-``--json``).  ``--json``
+log with gaps (``htv log recover``) is checked over its readable stretch from cycle 0, and
+each later stretch from its first checkpoint (``/htv/checkpoint``, the pipeline's whole
+state, logged once a second), exactly; every stretch and gap is listed in sample time, a
+later stretch without a usable checkpoint marked not checked, with the reason
+(``stretches``, ``gaps`` in ``--json``); the exit status covers every stretch checked.  ``--json``
 prints one object (cycles, mismatches, max_abs_diff, first_mismatch, findings, timing, …).
 
 What-if: ``--set KEY=VALUE`` (repeatable, any configuration key, validated) and
@@ -143,13 +144,26 @@ def _stretch_lines(r: dict) -> list[str]:
         if is_stretch:
             s = item
             cycles = f"cycles {s['first_cycle']}-{s['first_cycle'] + s['cycles'] - 1}"
-            state = f"NOT {what}: {s['why_not']}" if not s["replayed"] else \
+            state = f"NOT {what}: {s['why_not']}" if not s["replayed"] else _checked_from(s) if s["first_cycle"] else \
                 "checked (the result above)" if "mismatches" in r else what
             lines.append(f"  stretch {_span(s['start_ns'], s['end_ns'])} ({cycles}): {state}")
         else:
             lines.append(f"  gap     {_span(item['before_sample_ns'], item['after_sample_ns'])} "
                          f"(bytes {item['offset']}-{item['end_offset']}): {item['cause']}")
     return lines
+
+
+def _checked_from(s: dict) -> str:
+    """What the check of a later stretch, restarted at its checkpoint, found."""
+    start = f"from cycle {s['checked_from_cycle']} (checkpoint)"
+    first = s["first_mismatch"]
+    if s["exact"]:
+        return f"checked exactly {start}"
+    if first is not None:
+        return (f"MISMATCH {start}: {s['mismatches']} values differ, the first at cycle {first['cycle']} "
+                f"(t {first['t_ns'] / 1e9:.3f} s), field {first['field']}: logged {_value(first['logged'])}, "
+                f"recomputed {_value(first['recomputed'])}")
+    return f"checked {start}: INTEGRITY {s['findings'][0]['text']} ({len(s['findings'])} findings)"
 
 
 def _whatif_part(r: dict) -> dict | None:
@@ -204,8 +218,10 @@ def _summary_line(r: dict) -> str:
     if "stretches" in r:
         gaps = ", ".join(_span(g["before_sample_ns"], g["after_sample_ns"]) for g in r["gaps"])
         n = len(r["stretches"])
+        restarted = sum(s["replayed"] for s in r["stretches"]) - 1
         parts.append(f"recovered: {'the first of ' if n > 1 else ''}{n} readable stretch{'es' if n > 1 else ''} "
-                     f"replayed (gaps {gaps} of sample time)")
+                     f"replayed" + (f", {restarted} more checked from checkpoints" if restarted else "")
+                     + f" (gaps {gaps} of sample time)")
     if "error" in r:
         parts.append(f"error: {r['error']}")
     return f"{r['path']}: " + "; ".join(parts)
