@@ -18,6 +18,8 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
+from log_rewrite import rewrite
+from replay import logformat as lf
 from replay.logreader import RideLog
 from replay.recover import META_GAP, META_RECOVERY, recover
 
@@ -159,25 +161,117 @@ def test_a_log_truncated_at_half_and_recovered_replays_its_stretch_exactly(ride,
     assert f"gap     {gap['before_sample_ns'] / 1e9:.3f} s-the end" in done.stdout
 
 
-def test_a_log_flipped_in_two_chunks_replays_its_first_stretch_and_reports_the_others_unchecked(ride, tmp_path):
+#: cycles from one checkpoint to the next of the fixture's ride (200 Hz, one a second)
+EVERY = 200
+
+
+def test_a_log_flipped_in_two_chunks_checks_every_stretch_with_a_checkpoint_exactly(ride, tmp_path):
     fixed = _recovered(ride, "flipped", tmp_path)
     done = _replay(fixed, "--check", "--json")
     assert done.returncode == 0, done.stderr
     result = json.loads(done.stdout)
     stretches, gaps = result["stretches"], result["gaps"]
-    assert len(gaps) == 2 and len(stretches) == 3
-    assert [s["replayed"] for s in stretches] == [True, False, False] and stretches[0]["first_cycle"] == 0
-    assert all("no replay can restart there exactly" in s["why_not"] for s in stretches[1:])
+    assert len(gaps) == 2 and len(stretches) == 3 and stretches[0]["first_cycle"] == 0
     assert result["exact"] and result["cycles"] == stretches[0]["cycles"]
+    checked = 0
+    for s in stretches[1:]:
+        # the first checkpoint inside the stretch, if any: the ride logs one every EVERY cycles
+        first = -(-s["first_cycle"] // EVERY) * EVERY
+        if first < s["first_cycle"] + s["cycles"]:
+            assert s["replayed"] and s["checkpoint"] == s["checked_from_cycle"] == first and s["exact"]
+            assert s["cycles_checked"] == s["first_cycle"] + s["cycles"] - first and s["mismatches"] == 0
+            checked += 1
+        else:
+            assert not s["replayed"] and s["checkpoint"] is None
+            assert s["why_not"].startswith("no checkpoint (/htv/checkpoint") and "restart there exactly" in s["why_not"]
+    assert checked >= 1, "the damage should leave a later stretch that holds a checkpoint"
     # the stretches and gaps alternate in sample time, each stretch wholly outside the gaps
     for before, gap, after in zip(stretches, gaps, stretches[1:]):
         assert before["end_ns"] < gap["before_sample_ns"] < gap["after_sample_ns"] < after["start_ns"]
         assert after["first_cycle"] > before["first_cycle"] + before["cycles"]
     text = _replay(fixed, "--check").stdout
-    assert "3 readable stretches, 2 gaps; 1 checked (sample time):" in text
-    assert text.count("NOT checked: the log does not hold all the state") == 2
+    assert f"3 readable stretches, 2 gaps; {1 + checked} checked (sample time):" in text
+    for s in stretches[1:]:
+        if s["replayed"]:
+            assert f"checked exactly from cycle {s['checked_from_cycle']} (checkpoint)" in text
+    assert text.count("NOT checked: no checkpoint") == 2 - checked
     for gap in gaps:
         assert f"gap     {gap['before_sample_ns'] / 1e9:.3f} s-{gap['after_sample_ns'] / 1e9:.3f} s" in text
+
+
+def _doctored(source: Path, target: Path, cycle: int, change) -> Path:
+    """``source`` with ``change(message)`` applied to the /htv/checkpoint message of ``cycle``."""
+    def edit(topic, seq, data):
+        if topic != lf.TOPIC_CHECKPOINT or seq != cycle:
+            return data
+        message = lf.decode_message(data)
+        change(message)
+        return lf.encode_message(message)
+
+    rewrite(source, target, message=edit)
+    return target
+
+
+def _restarted(result: dict) -> dict:
+    return next(s for s in result["stretches"] if s["checkpoint"] is not None)
+
+
+def test_a_doctored_checkpoint_of_a_recovered_log_is_a_mismatch_of_its_stretch(ride, tmp_path):
+    fixed = _recovered(ride, "flipped", tmp_path)
+    stretch = _restarted(json.loads(_replay(fixed, "--check", "--json").stdout))
+
+    def nudge(message):
+        message["state"]["controller"]["estimator"]["p_tt"] *= 1.5  # the Kalman filter's covariance
+
+    doctored = _doctored(fixed, tmp_path / "doctored.mcap", stretch["checkpoint"], nudge)
+    done = _replay(doctored, "--check", "--json")
+    assert done.returncode == 1, done.stderr
+    result = json.loads(done.stdout)
+    assert not result["exact"] and result["mismatches"] == 0  # the first stretch is still exact
+    s = _restarted(result)
+    assert s["replayed"] and not s["exact"] and s["mismatches"] > 0
+    assert s["first_mismatch"]["cycle"] >= stretch["checkpoint"]
+    text = _replay(doctored, "--check").stdout
+    assert f"MISMATCH from cycle {stretch['checkpoint']} (checkpoint): " in text
+
+
+def test_a_checkpoint_whose_fields_are_not_this_codes_leaves_its_stretch_unchecked_with_the_reason(ride, tmp_path):
+    fixed = _recovered(ride, "flipped", tmp_path)
+    stretch = _restarted(json.loads(_replay(fixed, "--check", "--json").stdout))
+
+    def rename(message):
+        estimator = message["state"]["controller"]["estimator"]
+        estimator["p_tt_old"] = estimator.pop("p_tt")
+
+    doctored = _doctored(fixed, tmp_path / "doctored.mcap", stretch["checkpoint"], rename)
+    done = _replay(doctored, "--check", "--json")
+    assert done.returncode == 0, done.stderr
+    s = _restarted(json.loads(done.stdout))
+    assert not s["replayed"] and "exact" not in s
+    assert s["why_not"] == (f"its checkpoint at cycle {stretch['checkpoint']} does not fit this code's pipeline "
+                            "state: the checkpoint's fields of controller.estimator (TiltGyroState) are not this "
+                            "code's: missing p_tt; unknown p_tt_old")
+    assert f"NOT checked: its checkpoint at cycle {stretch['checkpoint']} does not fit" in _replay(doctored,
+                                                                                                 "--check").stdout
+
+
+def test_a_whole_log_checks_every_checkpoint_against_the_replayed_state(ride, tmp_path):
+    data, _, _, total = ride
+    (tmp_path / "ride.mcap").write_bytes(data)
+    assert total[lf.TOPIC_CHECKPOINT] >= 5  # cycle 0 and one a second
+    done = _replay(tmp_path / "ride.mcap", "--check")
+    assert done.returncode == 0, done.stdout + done.stderr
+
+    def nudge(message):
+        message["state"]["supervisor"]["battery_v"] += 1e-9  # the filtered battery voltage
+
+    doctored = _doctored(tmp_path / "ride.mcap", tmp_path / "doctored.mcap", 2 * EVERY, nudge)
+    done = _replay(doctored, "--check", "--json")
+    assert done.returncode == 1, done.stderr
+    result = json.loads(done.stdout)
+    assert result["mismatches"] == 1 and result["mismatched_fields"] == {"checkpoint.state.supervisor.battery_v": 1}
+    first = result["first_mismatch"]
+    assert first["cycle"] == 2 * EVERY and first["logged"] == first["recomputed"] + 1e-9
 
 
 def test_a_recovered_log_without_a_stretch_from_cycle_0_is_refused_in_one_line(ride, tmp_path):
