@@ -6,7 +6,7 @@ import json
 from cli_runner import htv
 
 CHANNELS = {"/htv/sample", "/htv/measurements", "/htv/estimate", "/htv/regulator", "/htv/command", "/htv/timing",
-            "/htv/events", "/htv/supervisor", "/htv/truth"}
+            "/htv/events", "/htv/supervisor", "/htv/truth", "/htv/checkpoint"}
 
 
 def test_a_stalled_writer_and_a_loaded_machine_lose_nothing_and_are_reported_per_channel(tmp_path):
