@@ -478,7 +478,8 @@ class Recorder:
         """Room in the ring for a ``length``-byte record of ``kind`` at ``t_ns``: its offset,
         or -1 with the record counted — shed (a ``diagnostic``, beyond the headroom),
         dropped (a replay input, ring full) or an error (after :meth:`close`).  Waits for
-        room only when ``lossless``."""
+        room only when ``lossless`` and the record can fit at all (a checkpoint larger than a
+        tiny ring is shed)."""
         if self._closed:
             self._local_error("log writer unreachable: the recorder is closed")
             return -1
@@ -486,7 +487,7 @@ class Recorder:
             self._report_shedding(t_ns, None)
         keep = self._keep_free if diagnostic else 0
         at = self._ring.claim(length, keep)
-        if at < 0 and self.lossless:
+        if at < 0 and self.lossless and slots_for(length) + keep <= self._ring.slots:  # else room never comes
             at = self._wait_claim(length, keep, None)
         if at < 0:
             self._lost[kind] += 1
