@@ -619,6 +619,8 @@ def load_ride(log: RideLog) -> LoggedRide:
         except (cp.CheckpointMismatch, KeyError, TypeError) as err:
             stretches[number] = replace(stretch, why_not=f"its checkpoint at cycle {stretch.checkpoint} does not fit "
                                                          f"this code's pipeline state: {err}")
+        except LogFormatError as err:  # the stretch's own messages: not rerunnable from there
+            stretches[number] = replace(stretch, why_not=f"from its checkpoint at cycle {stretch.checkpoint}: {err}")
     ride.gaps, ride.stretches = gaps, tuple(stretches)
     return ride
 

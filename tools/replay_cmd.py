@@ -219,9 +219,10 @@ def _summary_line(r: dict) -> str:
         gaps = ", ".join(_span(g["before_sample_ns"], g["after_sample_ns"]) for g in r["gaps"])
         n = len(r["stretches"])
         restarted = sum(s["replayed"] for s in r["stretches"]) - 1
+        differ = sum(not s.get("exact", True) for s in r["stretches"])
         parts.append(f"recovered: {'the first of ' if n > 1 else ''}{n} readable stretch{'es' if n > 1 else ''} "
                      f"replayed" + (f", {restarted} more checked from checkpoints" if restarted else "")
-                     + f" (gaps {gaps} of sample time)")
+                     + (f" ({differ} not exact)" if differ else "") + f" (gaps {gaps} of sample time)")
     if "error" in r:
         parts.append(f"error: {r['error']}")
     return f"{r['path']}: " + "; ".join(parts)

@@ -258,7 +258,9 @@ def test_a_checkpoint_whose_fields_are_not_this_codes_leaves_its_stretch_uncheck
 def test_a_whole_log_checks_every_checkpoint_against_the_replayed_state(ride, tmp_path):
     data, _, _, total = ride
     (tmp_path / "ride.mcap").write_bytes(data)
-    assert total[lf.TOPIC_CHECKPOINT] >= 5  # cycle 0 and one a second
+    log = RideLog.open(tmp_path / "ride.mcap")
+    cycles = [message["cycle"] for _, message in log.messages(lf.TOPIC_CHECKPOINT)]
+    assert cycles == list(range(0, log.counts[lf.TOPIC_SAMPLE], EVERY))  # cycle 0 and one a second
     done = _replay(tmp_path / "ride.mcap", "--check")
     assert done.returncode == 0, done.stdout + done.stderr
 
