@@ -287,3 +287,19 @@ def test_a_recovered_log_without_a_stretch_from_cycle_0_is_refused_in_one_line(r
     done = _replay(tmp_path / "fixed.mcap", "--check")
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert "leaves no readable stretch from cycle 0" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_later_stretch_missing_a_message_is_left_unchecked_with_the_reason_and_the_rest_still_checked(ride,
+                                                                                                      tmp_path):
+    fixed = _recovered(ride, "flipped", tmp_path)
+    stretch = _restarted(json.loads(_replay(fixed, "--check", "--json").stdout))
+    lost = stretch["checkpoint"] + 3
+    rewrite(fixed, tmp_path / "lacking.mcap",
+            message=lambda topic, seq, data: None if topic == lf.TOPIC_COMMAND and seq == lost else data)
+    done = _replay(tmp_path / "lacking.mcap", "--check", "--json")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    s = _restarted(result)
+    assert result["exact"] and not s["replayed"]
+    assert s["why_not"].startswith(f"from its checkpoint at cycle {stretch['checkpoint']}: ride log ")
+    assert f"lacks /htv/command messages of cycles {lost}–{lost}" in s["why_not"]
