@@ -15,7 +15,7 @@ import argparse
 import json
 import sys
 
-from replay.live import Player
+from replay.log.live import Player
 from tools.options import number
 from tools.ride_cmd import live_address
 

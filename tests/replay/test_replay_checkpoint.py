@@ -12,11 +12,11 @@ from hypothesis import strategies as st
 
 from htv_ctrl.config import ControllerConfig
 from htv_hw.devices import DeviceSet
-from replay import checkpoint as cp
-from replay import logformat as lf
-from replay.logreader import RideLog
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
+from replay.vehicle import checkpoint as cp
+from replay import format as lf
+from replay.log.reader import RideLog
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
 
 TEMPLATE = Pipeline(ControllerConfig()).initial_state()
 _FLOATS = st.floats(allow_nan=True, allow_infinity=True).map(lambda x: math.copysign(math.nan, x) if x != x else x)

@@ -1,4 +1,4 @@
-"""replay.live: the --live address rules, the player's playback controls (pause, speed,
+"""replay.log.live: the --live address rules, the player's playback controls (pause, speed,
 seek), and the Foxglove layout kept in docs/ names only real fields of the log's channels."""
 
 import json
@@ -11,8 +11,8 @@ import pytest
 from mcap.reader import make_reader
 
 from htv_ctrl.errors import ConfigError
-from replay import logformat as lf
-from replay.live import DEFAULT_HOST, Player, check_address, parse_address
+from replay import format as lf
+from replay.log.live import DEFAULT_HOST, Player, check_address, parse_address
 
 ROOT = Path(__file__).resolve().parents[2]
 LAYOUT = ROOT / "docs" / "foxglove-layout.json"
@@ -110,7 +110,7 @@ class _BrokenLive:
 def test_a_failing_live_view_ends_and_the_log_goes_on(tmp_path):
     from htv_ctrl.config import ControllerConfig
     from htv_hw.devices import DeviceSet
-    from replay.recorder import _LogWriter
+    from replay.log.writer import _LogWriter
 
     path = tmp_path / "log.mcap"
     fd = os.open(path, os.O_WRONLY | os.O_CREAT)

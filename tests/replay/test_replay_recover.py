@@ -19,9 +19,9 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from log_rewrite import rewrite
-from replay import logformat as lf
-from replay.logreader import RideLog
-from replay.recover import META_GAP, META_RECOVERY, recover
+from replay import format as lf
+from replay.log.reader import RideLog
+from replay.log.recover import META_GAP, META_RECOVERY, recover
 
 REPO = Path(__file__).resolve().parents[2]
 

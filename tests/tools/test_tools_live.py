@@ -15,7 +15,7 @@ import pytest
 from jsonschema.validators import validator_for
 from mcap.reader import make_reader
 
-from replay import logformat as lf
+from replay import format as lf
 from cli_runner import htv
 
 pytest.importorskip("foxglove")

@@ -1,6 +1,6 @@
 """Checkpoints: the pipeline's whole state at a cycle, so a replay can start there.
 
-A :class:`~replay.pipeline.PipelineState` is nested NamedTuples whose leaves are floats,
+A :class:`~replay.vehicle.pipeline.PipelineState` is nested NamedTuples whose leaves are floats,
 ints (IntEnums among them) and bools.  It is walked generically, by recursion over each
 NamedTuple's ``_fields``, so a field added to any of the states later is in every
 checkpoint without a change here.  The ride loop records one every
@@ -29,7 +29,7 @@ class LoopState(NamedTuple):
     a replay recomputes and checks: the previous cycle's sample sequence number
     (``previous_seq``, None before the first; :func:`htv_hw.sequence.classify`) and the
     lateness measurement's smallest offset and last timestamp
-    (:class:`replay.ride.Lateness`: ``best_ns`` [ns, None before the first sample],
+    (:class:`replay.vehicle.ride.Lateness`: ``best_ns`` [ns, None before the first sample],
     ``last_t_ns`` [ns])."""
 
     previous_seq: int | None

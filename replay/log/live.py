@@ -3,8 +3,8 @@ protocol with the ``foxglove-sdk`` package (0.30 speaks subprotocol ``foxglove.s
 the successor of ``foxglove.websocket.v1``, which it no longer accepts).
 
 The channels are the log's: the same topics, schema names and JSON Schemas
-(:mod:`replay.logformat`), JSON messages with the very bytes the log holds, at the
-log's times (the wall clock of :data:`~replay.logformat.META_CLOCK`); events on
+(:mod:`replay.format`), JSON messages with the very bytes the log holds, at the
+log's times (the wall clock of :data:`~replay.format.META_CLOCK`); events on
 ``/htv/events`` are ``foxglove.Log`` and show in Foxglove's Log panel.
 
 Read-only.  The server advertises no capability that lets a client send anything to it
@@ -13,7 +13,7 @@ a ride's server has no listener: a client's advertise, publish, service call or 
 request is refused by the SDK and reaches nothing.  ``htv play`` alone listens, for the
 playback controls (play, pause, speed, seek) of the log it streams.
 
-Cost.  A ride's server runs in the recorder's writer process (:mod:`replay.recorder`),
+Cost.  A ride's server runs in the recorder's writer process (:mod:`replay.vehicle.recorder`),
 on CPU time nothing else wants, fed from the records the control thread put into the
 ring; each client has its own queue of :data:`CLIENT_BACKLOG` messages, and a client that
 does not keep up loses its own oldest messages, nothing else.
@@ -27,7 +27,7 @@ import threading
 import time
 
 from htv_ctrl.errors import ConfigError
-from replay import logformat as lf
+from replay import format as lf
 
 #: the port a bare ``--live`` host or the README uses [1]
 DEFAULT_PORT = 8765
@@ -123,7 +123,7 @@ class LiveServer:
         return channel
 
     def log_channel(self, topic: str):
-        """The channel of the log topic ``topic``, with its schema of :mod:`replay.logformat`."""
+        """The channel of the log topic ``topic``, with its schema of :mod:`replay.format`."""
         channel = self._channels.get(topic)
         if channel is None:
             spec = lf.CHANNEL_BY_TOPIC[topic]
@@ -208,7 +208,7 @@ class Player:
         from mcap.reader import make_reader
 
         from htv_ctrl.errors import LogFormatError
-        from replay.logreader import open_file
+        from replay.log.reader import open_file
 
         self._file = open_file(path)
         try:

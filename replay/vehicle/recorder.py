@@ -5,11 +5,11 @@ woken by its next sample then waits up to ``sys.getswitchinterval()`` (5 ms) for
 deadlines at 1 kHz.  So the control thread only packs one fixed-layout struct per cycle
 (plain floats and ints; a simulated ride adds one per sample for ``/htv/truth``,
 :meth:`Recorder.record_truth`) straight into a shared-memory ring of fixed-size slots
-(:class:`replay.ring.SlotRing`: lock-free, one producer and one consumer, no system call
+(:class:`replay.vehicle.ring.SlotRing`: lock-free, one producer and one consumer, no system call
 and no allocation per record).  The ring holds :data:`DEFAULT_QUEUE_SIZE` cycles — two
 minutes at 1 kHz — so a writer starved of CPU time for a minute loses nothing.  A child
-process (``python -c`` running :func:`serve_writer`) takes the records out of the ring,
-builds the JSON messages of :mod:`replay.logformat` and writes the MCAP file with the
+process (``python -c`` running :func:`replay.log.writer.serve_writer`) takes the records out of the ring,
+builds the JSON messages of :mod:`replay.format` and writes the MCAP file with the
 ``mcap`` package.  The control thread never waits.  The parent process runs no extra thread.
 
 When the ring fills anyway.  Records are replay inputs or diagnostics.  Diagnostics are
@@ -26,32 +26,17 @@ with the counts per channel and the time span.  A replay input that finds no roo
 is dropped and counted (:attr:`Recorder.drops`), and the writer logs the drop as an event
 on the next record it gets; ``RideLoop(disarm_on_log_error=True)`` ends the ride on it.
 
-Crash safety.  The writer closes the chunk in progress and hands every byte to the OS
-every :data:`FLUSH_INTERVAL_S` (``mcap.Writer.flush``), and ``fsync``s every
-:data:`FSYNC_INTERVAL_S`, so a ride killed with SIGKILL (writer included) leaves a file
-whose complete chunks hold every message older than about half a second; a power cut
-loses at most the last :data:`FSYNC_INTERVAL_S` plus the drive's own cache.  If only the
-ride process dies, the writer sees its stdin close, takes what the ring holds and
-finishes the file normally: every record the ride process had handed over is in it.  The
-writer ignores SIGINT and SIGTERM, so Ctrl-C reaches the ride process, which stops the
-motors and then closes the recorder.  The bytes on disk are always a prefix of the log,
-so :mod:`replay.recover` can rebuild any crashed file.
-
-Write errors (disk full, EIO) are counted in the writer, raised as an event in the log,
-reported back over the writer's stdout and exposed as :attr:`Recorder.errors` and
-:attr:`Recorder.last_error`; unwritten bytes are kept and retried at each flush (up to
-:data:`MAX_PENDING_BYTES`, after which the log ends there).  Nothing raises into the
-control thread.
+Crash safety and write errors are the writer's (:mod:`replay.log.writer`): the file on disk
+is always a prefix of the log, and nothing raises into the control thread — a write error
+comes back over the writer's stdout as :attr:`Recorder.errors` and :attr:`Recorder.last_error`.
 """
 
 from __future__ import annotations
 
 import collections
-import errno
 import json
 import os
 import select
-import signal
 import stat
 import struct
 import subprocess
@@ -61,23 +46,18 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 from htv_ctrl.errors import ConfigError, LogFormatError
-from replay import checkpoint as cp
-from replay import logformat as lf
-from replay.ring import SlotRing, slots_for
+from replay import format as lf
+from replay.vehicle import checkpoint as cp
+from replay.vehicle.records import (CHECKPOINT, CYCLE_SIZE, EVENT, HEADER, KIND_CHECKPOINT, KIND_CLOSE, KIND_CYCLE,
+                                    KIND_EVENT, KIND_SUPERVISOR, KIND_TOPICS, KIND_TRUTH, LARGEST_RECORD,
+                                    SHED_TEXT_BYTES, SUPERVISOR, TRUTH, pack_cycle_into, text)
+from replay.vehicle.ring import SlotRing, slots_for
 
 if TYPE_CHECKING:  # the writer process imports this module: keep it light
     from htv_hw.hal import Sample
     from htv_hw.sim.vehicle import SampleTruth
-    from replay.pipeline import PipelineOutput, PipelineState
+    from replay.vehicle.pipeline import PipelineOutput, PipelineState
 
-#: the writer closes its chunk and writes to the OS at least this often [s]
-FLUSH_INTERVAL_S = 0.25
-#: the writer fsyncs the file at least this often [s]
-FSYNC_INTERVAL_S = 1.0
-#: the writer takes what the ring holds this often, not once per record [s]
-READ_INTERVAL_S = 0.02
-#: unwritten bytes the writer keeps for retrying after a write error [bytes]; beyond, the log ends
-MAX_PENDING_BYTES = 64 * 1024 * 1024
 #: cycles the ring to the writer holds by default [1]: 2 minutes at 1 kHz (61 MB); with a
 #: simulated ride's truth at the same rate, 96 s before it sheds diagnostics
 DEFAULT_QUEUE_SIZE = 120_000
@@ -110,77 +90,6 @@ class CycleTiming(NamedTuple):
     def latency_ns(self) -> int:
         """Sample arrival → PWM written [ns]."""
         return self.written_ns - self.arrival_ns
-
-
-# -- the records of the ring (control thread → writer) -----------------------------------
-def _layout(*fields: tuple[str, str]):
-    """A struct for named fields and the namedtuple that names its unpacked values."""
-    names = [name for name, _ in fields]
-    return struct.Struct("<" + "".join(code for _, code in fields)), collections.namedtuple("_Record", names)
-
-
-_HEADER_FIELDS = (("kind", "B"), ("size", "H"), ("drops", "Q"), ("t_ns", "q"))
-_HEADER, _Header = _layout(*_HEADER_FIELDS)
-_CYCLE, _CycleRecord = _layout(
-    *_HEADER_FIELDS, ("cycle", "Q"),
-    ("arrival_ns", "q"), ("written_ns", "q"), ("period_ns", "q"), ("overrun", "?"),
-    ("sample_t_ns", "q"), ("seq", "q"), ("gyro", "q"), ("tilt", "q"), ("pot", "q"), ("battery", "q"),
-    ("status", "q"), ("samples_missed", "q"), ("late_periods", "q"), ("stop_request", "q"),
-    ("samples_dropped", "q"),
-    ("gyro_value", "d"), ("gyro_flags", "q"), ("tilt_value", "d"), ("tilt_flags", "q"),
-    ("pot_value", "d"), ("pot_flags", "q"), ("battery_value", "d"), ("battery_flags", "q"),
-    ("theta", "d"), ("omega", "d"), ("gyro_bias", "d"), ("nis", "d"), ("delta", "d"), ("delta_dot", "d"),
-    ("accel_compensation", "d"), ("observer_torque", "d"),
-    ("pitch_kp_hat", "d"), ("pitch_kd_hat", "d"), ("pitch_k_robust", "d"), ("s_pitch", "d"),
-    ("yaw_kp_hat", "d"), ("yaw_kd_hat", "d"), ("yaw_k_robust", "d"), ("s_yaw", "d"),
-    ("pitch_t", "d"), ("yaw_t", "d"), ("theta_ref", "d"), ("engaged", "?"), ("steering", "?"),
-    ("c_theta", "d"), ("c_delta", "d"), ("c_left", "d"), ("c_right", "d"), ("omega_left", "d"),
-    ("omega_right", "d"), ("duty_left_requested", "d"), ("duty_right_requested", "d"),
-    ("duty_left", "d"), ("duty_right", "d"), ("brake", "?"), ("flags_left", "q"), ("flags_right", "q"),
-    ("command_seq", "q"), ("finite", "?"),
-    ("wheel_left", "q"), ("wheel_right", "q"), ("wheel_left_value", "d"), ("wheel_left_flags", "q"),
-    ("wheel_right_value", "d"), ("wheel_right_flags", "q"), ("speed", "d"))
-_EVENT, _EventRecord = _layout(*_HEADER_FIELDS, ("level", "B"), ("line", "Q"), ("message_len", "H"),
-                               ("name_len", "H"), ("file_len", "H"))
-_SUPERVISOR, _SupervisorRecord = _layout(*_HEADER_FIELDS, ("flags", "q"), ("mode_len", "H"), ("reason_len", "H"))
-#: a simulated sample's truth: the fields of htv_hw.sim.vehicle.SampleTruth after t_ns (the header's), in order
-_TRUTH_FIELDS = (("t", "d"), ("pitch", "d"), ("pitch_rate", "d"), ("speed", "d"), ("yaw_error", "d"),
-                 ("yaw_rate", "d"), ("fallen", "?"), ("slipping", "?"), ("bridge", "q"), ("duty_left", "d"),
-                 ("duty_right", "d"), ("current_left", "d"), ("current_right", "d"))
-_TRUTH, _TruthRecord = _layout(*_HEADER_FIELDS, *_TRUTH_FIELDS)
-#: a checkpoint (replay.checkpoint): the cycle, the loop's state (``known`` bit 1: previous_seq, bit 2: best_ns
-#: are set), then the JSON of the state's layout (paths and struct codes) and the state's leaves packed by it
-_CHECKPOINT, _CheckpointRecord = _layout(*_HEADER_FIELDS, ("cycle", "Q"), ("previous_seq", "q"), ("best_ns", "q"),
-                                         ("last_t_ns", "q"), ("known", "B"), ("layout_len", "H"),
-                                         ("values_len", "H"))
-
-_KIND_CYCLE, _KIND_EVENT, _KIND_SUPERVISOR, _KIND_CLOSE, _KIND_TRUTH, _KIND_CHECKPOINT = 1, 2, 3, 4, 5, 6
-_FIXED_SIZE = {_KIND_CYCLE: _CYCLE.size, _KIND_EVENT: _EVENT.size, _KIND_SUPERVISOR: _SUPERVISOR.size,
-               _KIND_CLOSE: _HEADER.size, _KIND_TRUTH: _TRUTH.size, _KIND_CHECKPOINT: _CHECKPOINT.size}
-_pack_cycle_into = _CYCLE.pack_into
-_CYCLE_SIZE = _CYCLE.size
-#: the channels of each record kind's messages (what a lost record costs, per channel)
-_KIND_TOPICS = {_KIND_CYCLE: (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
-                              lf.TOPIC_COMMAND, lf.TOPIC_TIMING),
-                _KIND_EVENT: (lf.TOPIC_EVENTS,), _KIND_SUPERVISOR: (lf.TOPIC_SUPERVISOR,), _KIND_TRUTH: (lf.TOPIC_TRUTH,),
-                _KIND_CHECKPOINT: (lf.TOPIC_CHECKPOINT,)}
-
-#: largest UTF-8 sizes of an event's / a supervisor state's strings [bytes]: a record takes at most 29 slots
-_TEXT_LIMITS = {"message": 3000, "name": 200, "file": 300, "mode": 200, "reason": 3000}
-_CUT_MARK = "…[cut]".encode()
-#: the largest record [bytes]: an event or a supervisor state with every text at its limit
-_LARGEST_RECORD = max(_EVENT.size + _TEXT_LIMITS["message"] + _TEXT_LIMITS["name"] + _TEXT_LIMITS["file"],
-                      _SUPERVISOR.size + _TEXT_LIMITS["mode"] + _TEXT_LIMITS["reason"])
-_SHED_TEXT_BYTES = 400  # what the texts of the event that reports shed diagnostics take at most [bytes]
-
-
-def _text(value: str, kind: str) -> bytes:
-    """UTF-8 of ``value``; beyond its limit it is cut, visibly marked ``…[cut]``."""
-    data = str(value).encode("utf-8", "replace")
-    limit = _TEXT_LIMITS[kind]
-    if len(data) <= limit:
-        return data
-    return data[:limit - len(_CUT_MARK)].decode("utf-8", "ignore").encode() + _CUT_MARK
 
 
 # -- the parent side ----------------------------------------------------------------------
@@ -235,7 +144,7 @@ class Recorder:
     in simulated time (``htv ride --fast``), which outrun any writer and must still
     leave a log that replays cycle for cycle; never on a vehicle.  ``live`` = (host, port)
     makes the writer serve every message it writes over the Foxglove WebSocket protocol
-    as well (:class:`replay.live.LiveServer`, on the writer's CPU time: the control thread
+    as well (:class:`replay.log.live.LiveServer`, on the writer's CPU time: the control thread
     does nothing more); the port it serves is :attr:`live_port`.
 
     Every error a caller can cause before the ride — a directory, an existing file
@@ -267,7 +176,7 @@ class Recorder:
         self._closed = False
         self._writer_gone = False
         # at least twice the largest record: one that must start past a padded end fits an empty ring
-        slots = max(queue_size * slots_for(_CYCLE_SIZE), 2 * slots_for(_LARGEST_RECORD))
+        slots = max(queue_size * slots_for(CYCLE_SIZE), 2 * slots_for(LARGEST_RECORD))
         try:
             self._ring = SlotRing.create(slots)
         except OSError as err:
@@ -284,7 +193,7 @@ class Recorder:
             self._proc = subprocess.Popen(
                 # -P: the working directory does not go first on sys.path, so the writer imports
                 # this checkout's code (PYTHONPATH), not a replay/ package where the ride was started
-                [sys.executable, "-P", "-c", "import sys; from replay.recorder import serve_writer; "
+                [sys.executable, "-P", "-c", "import sys; from replay.log.writer import serve_writer; "
                  "sys.exit(serve_writer(int(sys.argv[1]), sys.argv[2] == 'background', int(sys.argv[3]), "
                  "int(sys.argv[4])))", str(fd), "background" if background else "normal",
                  str(self._ring.fd), str(slots)],
@@ -364,7 +273,7 @@ class Recorder:
         ``timing``; logged at ``t_ns`` [ns, microcontroller clock].  Costs the caller a few
         µs (see docs/log-format.md); never blocks, and a value that cannot be packed is
         counted in :attr:`errors`, not raised."""
-        at = self._claim(_CYCLE_SIZE, _KIND_CYCLE, t_ns, False)
+        at = self._claim(CYCLE_SIZE, KIND_CYCLE, t_ns, False)
         if at < 0:
             self._cycles += 1
             return
@@ -375,8 +284,8 @@ class Recorder:
         ctl = state.controller
         p, y = ctl.pitch, ctl.yaw
         try:
-            _pack_cycle_into(
-                self._ring.buffer, at, _KIND_CYCLE, _CYCLE_SIZE, self.drops, t_ns, self._cycles,
+            pack_cycle_into(
+                self._ring.buffer, at, KIND_CYCLE, CYCLE_SIZE, self.drops, t_ns, self._cycles,
                 timing.arrival_ns, timing.written_ns, timing.period_ns, timing.overrun,
                 sample.t_ns, sample.seq, sample.gyro, sample.tilt, sample.pot, sample.battery, sample.status,
                 samples_missed, late_periods, stop_request, samples_dropped, r.gyro.value, r.gyro.flags, r.tilt.value, r.tilt.flags, r.pot.value, r.pot.flags,
@@ -397,18 +306,18 @@ class Recorder:
         """Record a simulated sample's truth (``/htv/truth``, logged at ``truth.t_ns``), a
         diagnostic: for :attr:`htv_hw.sim.vehicle.SimVehicle.on_sample`.  Never blocks; a
         value that cannot be packed is counted in :attr:`errors`."""
-        at = self._claim(_TRUTH.size, _KIND_TRUTH, truth[0], True)
+        at = self._claim(TRUTH.size, KIND_TRUTH, truth[0], True)
         if at < 0:
             return
         try:
-            _TRUTH.pack_into(self._ring.buffer, at, _KIND_TRUTH, _TRUTH.size, self.drops, *truth)
+            TRUTH.pack_into(self._ring.buffer, at, KIND_TRUTH, TRUTH.size, self.drops, *truth)
         except (struct.error, TypeError) as err:
             self._local_error(f"truth at t={truth[0]!r} ns not recordable: {err}")
             return
         self._ring.publish()
 
     def record_checkpoint(self, t_ns: int, state: PipelineState, loop: cp.LoopState) -> None:
-        """Record a checkpoint (``/htv/checkpoint``, :mod:`replay.checkpoint`): ``state``, the
+        """Record a checkpoint (``/htv/checkpoint``, :mod:`replay.vehicle.checkpoint`): ``state``, the
         pipeline state the next cycle recorded (:meth:`record_cycle`) starts from, and
         ``loop``, the ride loop's carried state; at ``t_ns`` [ns].  A diagnostic, shed
         first when the ring is full: the cycles hold everything a replay from cycle 0
@@ -430,15 +339,15 @@ class Recorder:
             packing = self._checkpoint_layouts[key] = (struct.Struct("<" + codes),
                                                        json.dumps([paths, codes]).encode())
         leaves, layout = packing
-        size = _CHECKPOINT.size + len(layout) + leaves.size
-        at = self._claim(size, _KIND_CHECKPOINT, t_ns, True)
+        size = CHECKPOINT.size + len(layout) + leaves.size
+        at = self._claim(size, KIND_CHECKPOINT, t_ns, True)
         if at < 0:
             return
         previous_seq, best_ns, last_t_ns = loop
         known = int(previous_seq is not None) | int(best_ns is not None) << 1
-        buffer, after = self._ring.buffer, at + _CHECKPOINT.size
+        buffer, after = self._ring.buffer, at + CHECKPOINT.size
         try:
-            _CHECKPOINT.pack_into(buffer, at, _KIND_CHECKPOINT, size, self.drops, t_ns, self._cycles,
+            CHECKPOINT.pack_into(buffer, at, KIND_CHECKPOINT, size, self.drops, t_ns, self._cycles,
                                   previous_seq or 0, best_ns or 0, last_t_ns, known, len(layout), leaves.size)
             buffer[after:after + len(layout)] = layout
             leaves.pack_into(buffer, after + len(layout), *values)
@@ -448,33 +357,33 @@ class Recorder:
         self._ring.publish()
 
     def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
-        """Record an event (Foxglove Log panel): ``level`` a :class:`~replay.logformat.LogLevel`
+        """Record an event (Foxglove Log panel): ``level`` a :class:`~replay.format.LogLevel`
         (0–5), ``name`` the component that raised it (those of :data:`DIAGNOSTIC_SOURCES`
         make it a diagnostic), optionally the source ``file`` and ``line``; at ``t_ns``
         [ns].  Never blocks; a level outside 0–5 raises
         :class:`~htv_ctrl.errors.LogFormatError` (a programming error)."""
         if not 0 <= level <= 5:
             raise LogFormatError(f"event level must be 0..5 (foxglove.LogLevel), got {level!r}")
-        texts = (_text(message, "message"), _text(name, "name"), _text(file, "file"))
+        texts = (text(message, "message"), text(name, "name"), text(file, "file"))
         try:
-            head = _EVENT.pack(_KIND_EVENT, _EVENT.size + sum(map(len, texts)), self.drops, t_ns, int(level),
+            head = EVENT.pack(KIND_EVENT, EVENT.size + sum(map(len, texts)), self.drops, t_ns, int(level),
                                max(int(line), 0), *map(len, texts))
         except (struct.error, TypeError, ValueError) as err:
             self._local_error(f"event at t={t_ns!r} ns not recordable: {err}")
             return
-        self._put(head, texts, _KIND_EVENT, t_ns, name in DIAGNOSTIC_SOURCES)
+        self._put(head, texts, KIND_EVENT, t_ns, name in DIAGNOSTIC_SOURCES)
 
     def record_supervisor(self, t_ns: int, mode: str, reason: str, flags: int) -> None:
         """Record the supervisor's state (``mode``, ``reason``, ``flags`` bits) at ``t_ns``
         [ns].  Never blocks."""
-        texts = (_text(mode, "mode"), _text(reason, "reason"))
+        texts = (text(mode, "mode"), text(reason, "reason"))
         try:
-            head = _SUPERVISOR.pack(_KIND_SUPERVISOR, _SUPERVISOR.size + sum(map(len, texts)), self.drops, t_ns,
+            head = SUPERVISOR.pack(KIND_SUPERVISOR, SUPERVISOR.size + sum(map(len, texts)), self.drops, t_ns,
                                     int(flags), *map(len, texts))
         except (struct.error, TypeError, ValueError) as err:
             self._local_error(f"supervisor state at t={t_ns!r} ns not recordable: {err}")
             return
-        self._put(head, texts, _KIND_SUPERVISOR, t_ns, False)
+        self._put(head, texts, KIND_SUPERVISOR, t_ns, False)
 
     def _put(self, head: bytes, texts: tuple[bytes, ...], kind: int, t_ns: int, diagnostic: bool) -> None:
         """A record of ``head`` and ``texts`` into the ring (or counted as lost)."""
@@ -524,14 +433,14 @@ class Recorder:
     def _report_shedding(self, t_ns: int, deadline: float | None) -> None:
         """The event that says which diagnostics were shed and when, once the ring has
         room for diagnostics again (waiting for it until ``deadline``, when given)."""
-        needed = self._keep_free + slots_for(_EVENT.size + _SHED_TEXT_BYTES)
+        needed = self._keep_free + slots_for(EVENT.size + SHED_TEXT_BYTES)
         while self._ring.free_slots() < needed:
             if deadline is None or self._proc.poll() is not None or time.monotonic() >= deadline:
                 return
             time.sleep(WAIT_INTERVAL_S)
         shed, (first, last) = dict(self._shedding), self._shed_span
         self._shedding.clear()  # first: the event's own record comes through _claim
-        counts = ", ".join(f"{n} {_KIND_TOPICS[kind][0]}" for kind, n in sorted(shed.items()))
+        counts = ", ".join(f"{n} {KIND_TOPICS[kind][0]}" for kind, n in sorted(shed.items()))
         self.record_event(t_ns, lf.LogLevel.WARNING,
                           f"recorder ring full: shed {counts} messages (diagnostics; the replay inputs kept "
                           f"the room) from t = {first / 1e9:.3f} s to {last / 1e9:.3f} s", "recorder")
@@ -584,7 +493,7 @@ class Recorder:
     def drops_by_channel(self) -> dict[str, int]:
         """Messages missing from the log so far, per channel [1]: replay inputs dropped
         (:attr:`drops`) and diagnostics shed; every channel a record kind feeds, zeros included."""
-        return {topic: self._lost[kind] for kind, topics in _KIND_TOPICS.items() for topic in topics}
+        return {topic: self._lost[kind] for kind, topics in KIND_TOPICS.items() for topic in topics}
 
     @property
     def ring_peak(self) -> float:
@@ -613,11 +522,11 @@ class Recorder:
                 pass
         if self._shedding:
             self._report_shedding(self._shed_span[1], deadline)
-        at = self._ring.claim(_HEADER.size)
+        at = self._ring.claim(HEADER.size)
         if at < 0:
-            at = self._wait_claim(_HEADER.size, 0, deadline)
+            at = self._wait_claim(HEADER.size, 0, deadline)
         if at >= 0:
-            _HEADER.pack_into(self._ring.buffer, at, _KIND_CLOSE, _HEADER.size, self.drops, 0)
+            HEADER.pack_into(self._ring.buffer, at, KIND_CLOSE, HEADER.size, self.drops, 0)
             self._ring.publish()
         self._closed = True
         try:
@@ -647,350 +556,8 @@ class Recorder:
 def _child_environment() -> dict:
     """The writer's environment: this one, with this checkout first on PYTHONPATH."""
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])  # replay/vehicle/ → the checkout
     env["PYTHONPATH"] = os.pathsep.join([root, env["PYTHONPATH"]]) if env.get("PYTHONPATH") else root
     return env
 
 
-# -- the writer process -------------------------------------------------------------------
-class _FileSink:
-    """The byte stream mcap's Writer writes into: bytes collect in memory and
-    :meth:`flush` hands them to the OS, so the file is always a prefix of the log.  A
-    failed write keeps the unwritten bytes for the next flush, counted in ``errors``."""
-
-    def __init__(self, fd: int) -> None:
-        self.fd = fd
-        self._pending = bytearray()
-        self._position = 0
-        self.errors = 0
-        self.last_error = ""
-        self.abandoned = False  # more than MAX_PENDING_BYTES piled up: the log ends on disk
-
-    def write(self, data) -> int:
-        if not self.abandoned:
-            self._pending += data
-            if len(self._pending) > MAX_PENDING_BYTES:
-                self.abandoned = True
-                self._pending.clear()
-        self._position += len(data)
-        return len(data)
-
-    def tell(self) -> int:
-        return self._position
-
-    def flush(self) -> None:
-        done = 0
-        try:
-            with memoryview(self._pending) as view:
-                while done < len(view):
-                    done += os.write(self.fd, view[done:])
-        except OSError as err:
-            self.errors += 1
-            self.last_error = f"{err.strerror or err} (errno {err.errno})"
-        del self._pending[:done]
-
-    def fsync(self) -> None:
-        try:
-            os.fsync(self.fd)
-        except OSError as err:
-            if err.errno not in (errno.EINVAL, errno.EOPNOTSUPP):  # a device or pipe: nothing to sync
-                self.errors += 1
-                self.last_error = f"fsync: {err.strerror or err} (errno {err.errno})"
-
-
-
-def _cycle_messages(r) -> tuple:
-    """The channel messages of one cycle record, as (topic, message dict) pairs; the
-    sample's with its checksum (:func:`replay.logformat.sample_checksum`)."""
-    sample = {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
-              "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
-              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped,
-              "wheel_left": r.wheel_left, "wheel_right": r.wheel_right}
-    sample["crc"] = lf.sample_checksum(sample)
-    return (
-        (lf.TOPIC_SAMPLE, sample),
-        (lf.TOPIC_MEASUREMENTS, {"gyro": {"value": r.gyro_value, "flags": r.gyro_flags},
-                                 "tilt": {"value": r.tilt_value, "flags": r.tilt_flags},
-                                 "pot": {"value": r.pot_value, "flags": r.pot_flags},
-                                 "battery": {"value": r.battery_value, "flags": r.battery_flags},
-                                 "wheel_left": {"value": r.wheel_left_value, "flags": r.wheel_left_flags},
-                                 "wheel_right": {"value": r.wheel_right_value, "flags": r.wheel_right_flags}}),
-        (lf.TOPIC_ESTIMATE, {"theta": r.theta, "omega": r.omega, "gyro_bias": r.gyro_bias, "nis": r.nis,
-                             "delta": r.delta, "delta_dot": r.delta_dot, "accel_compensation": r.accel_compensation,
-                             "observer_torque": r.observer_torque, "speed": r.speed}),
-        (lf.TOPIC_REGULATOR, {"pitch": {"kp_hat": r.pitch_kp_hat, "kd_hat": r.pitch_kd_hat,
-                                        "k_robust": r.pitch_k_robust, "s": r.s_pitch, "t": r.pitch_t},
-                              "yaw": {"kp_hat": r.yaw_kp_hat, "kd_hat": r.yaw_kd_hat,
-                                      "k_robust": r.yaw_k_robust, "s": r.s_yaw, "t": r.yaw_t},
-                              "theta_ref": r.theta_ref, "engaged": r.engaged, "steering": r.steering}),
-        (lf.TOPIC_COMMAND, {"c_theta": r.c_theta, "c_delta": r.c_delta, "c_left": r.c_left, "c_right": r.c_right,
-                            "omega_left": r.omega_left, "omega_right": r.omega_right,
-                            "duty_left_requested": r.duty_left_requested,
-                            "duty_right_requested": r.duty_right_requested,
-                            "duty_left": r.duty_left, "duty_right": r.duty_right, "brake": r.brake,
-                            "flags_left": r.flags_left, "flags_right": r.flags_right, "seq": r.command_seq,
-                            "finite": r.finite}),
-        (lf.TOPIC_TIMING, {"cycle": r.cycle, "arrival_ns": r.arrival_ns, "written_ns": r.written_ns,
-                           "latency_ns": r.written_ns - r.arrival_ns, "period_ns": r.period_ns,
-                           "overrun": r.overrun, "recorder_drops": r.drops}),
-    )
-
-
-class _LogWriter:
-    """The writer process's MCAP file: channels, metadata, messages, drop and error events."""
-
-    def __init__(self, fd: int, metadata: dict[str, dict[str, str]]) -> None:
-        from mcap.writer import CompressionType, Writer
-
-        #: the live view every message also goes to (:class:`replay.live.LiveServer`), or None
-        self.live = None
-        self.sink = _FileSink(fd)
-        self.mcap = Writer(self.sink, compression=CompressionType.ZSTD, index_types=lf.INDEX_TYPES)
-        self.mcap.start(profile=lf.PROFILE, library=f"htv {metadata[lf.META_FORMAT]['htv']}")
-        self.channel_ids = {}
-        for topic in lf.REQUIRED_TOPICS:
-            self.register(topic)
-        for name, record in metadata.items():
-            self.mcap.add_metadata(name, record)
-        self.sequence = collections.Counter()
-        self.messages = 0
-        self.drops_logged = 0
-        self.last_t_ns = 0
-        self.closed_by_recorder = False
-        self.errors_reported = 0
-        self.checkpoint_layouts: dict[bytes, tuple[list, struct.Struct]] = {}  # by the record's layout JSON
-        #: the recording start [ns since 1970 UTC]: log times are on this wall clock (lf.clock_record)
-        self.start_utc_ns = time.time_ns()
-        self.log_time_offset_ns: int | None = None  # fixed by the first message
-        self.mcap.flush()
-
-    def register(self, topic: str) -> int:
-        """Register the channel of ``topic`` (schema and channel records); its id."""
-        spec = lf.CHANNEL_BY_TOPIC[topic]
-        schema_id = self.mcap.register_schema(spec.schema_name, lf.SCHEMA_ENCODING, spec.schema_bytes())
-        self.channel_ids[topic] = self.mcap.register_channel(topic, lf.MESSAGE_ENCODING, schema_id)
-        return self.channel_ids[topic]
-
-    def add(self, topic: str, t_ns: int, message: dict, sequence: int | None = None) -> None:
-        channel = self.channel_ids.get(topic)
-        if channel is None:  # an optional channel, registered with its first message
-            channel = self.register(topic)
-        if sequence is None:
-            sequence = self.sequence[topic]
-            self.sequence[topic] += 1
-        if self.log_time_offset_ns is None:  # the first message: its log time is the recording start
-            clock = lf.clock_record(self.start_utc_ns, t_ns)
-            self.log_time_offset_ns = int(clock["log_time_offset_ns"])
-            self.mcap.add_metadata(lf.META_CLOCK, clock)
-        log_time = t_ns + self.log_time_offset_ns
-        data = lf.encode_message(message)
-        self.mcap.add_message(channel, log_time, data, log_time, sequence & 0xFFFFFFFF)
-        self.messages += 1
-        if self.live is not None:
-            try:
-                self.live.send(topic, data, log_time)
-            except Exception as err:  # the SDK's own error types: the live view ends, the log goes on
-                live, self.live = self.live, None
-                self.event(t_ns, lf.LogLevel.ERROR, f"live view stopped: {type(err).__name__}: {err}")
-                live.stop()
-
-    def event(self, t_ns: int, level: lf.LogLevel, message: str, name: str = "recorder") -> None:
-        self.add(lf.TOPIC_EVENTS, t_ns, {"timestamp": lf.foxglove_time(t_ns), "level": int(level), "message": message,
-                                         "name": name, "file": "", "line": 0})
-
-    def note_drops(self, drops: int, t_ns: int) -> None:
-        """An event when the producer's drop count has grown since the last record."""
-        if drops > self.drops_logged:
-            self.event(t_ns, lf.LogLevel.WARNING,
-                       f"recorder queue full: {drops - self.drops_logged} messages dropped ({drops} in total)")
-            self.drops_logged = drops
-
-    def take(self, buffer: bytearray) -> int:
-        """Write every complete record at the start of ``buffer``; bytes consumed."""
-        pos = 0
-        end = len(buffer)
-        while end - pos >= _HEADER.size:
-            kind, size, drops, t_ns = _HEADER.unpack_from(buffer, pos)
-            if kind not in _FIXED_SIZE or size < _FIXED_SIZE[kind]:
-                raise LogFormatError(f"log writer got a corrupt record (kind {kind}, size {size})")
-            if end - pos < size:
-                break
-            if kind == _KIND_CLOSE:
-                t_ns = self.last_t_ns
-            self.note_drops(drops, t_ns)
-            if kind == _KIND_CYCLE:
-                r = _CycleRecord._make(_CYCLE.unpack_from(buffer, pos))
-                for topic, message in _cycle_messages(r):
-                    self.add(topic, t_ns, message, r.cycle)
-            elif kind == _KIND_EVENT:
-                r = _EventRecord._make(_EVENT.unpack_from(buffer, pos))
-                texts = _split(buffer, pos + _EVENT.size, (r.message_len, r.name_len, r.file_len))
-                self.add(lf.TOPIC_EVENTS, t_ns, {"timestamp": lf.foxglove_time(t_ns), "level": r.level,
-                                                 "message": texts[0], "name": texts[1], "file": texts[2],
-                                                 "line": r.line})
-            elif kind == _KIND_TRUTH:
-                r = _TruthRecord._make(_TRUTH.unpack_from(buffer, pos))
-                self.add(lf.TOPIC_TRUTH, t_ns, {"t_ns": t_ns, **{name: getattr(r, name) for name, _ in _TRUTH_FIELDS}})
-            elif kind == _KIND_CHECKPOINT:
-                self.checkpoint(buffer, pos, t_ns)
-            elif kind == _KIND_SUPERVISOR:
-                r = _SupervisorRecord._make(_SUPERVISOR.unpack_from(buffer, pos))
-                mode, reason = _split(buffer, pos + _SUPERVISOR.size, (r.mode_len, r.reason_len))
-                self.add(lf.TOPIC_SUPERVISOR, t_ns, {"mode": mode, "reason": reason, "flags": r.flags})
-            else:
-                self.closed_by_recorder = True
-            self.last_t_ns = t_ns
-            pos += size
-        return pos
-
-    def checkpoint(self, buffer: bytearray, pos: int, t_ns: int) -> None:
-        """The /htv/checkpoint message of the checkpoint record at ``pos``."""
-        r = _CheckpointRecord._make(_CHECKPOINT.unpack_from(buffer, pos))
-        start = pos + _CHECKPOINT.size
-        layout = bytes(buffer[start:start + r.layout_len])
-        known = self.checkpoint_layouts.get(layout)
-        if known is None:
-            try:
-                paths, codes = json.loads(layout)
-                known = self.checkpoint_layouts[layout] = (paths, struct.Struct("<" + codes))
-            except (ValueError, TypeError, struct.error) as err:
-                raise LogFormatError(f"log writer got a checkpoint with a corrupt layout: {err}") from None
-        paths, leaves = known
-        if leaves.size != r.values_len:
-            raise LogFormatError(f"log writer got a checkpoint of {r.values_len} value bytes for a {leaves.size}-byte "
-                                 "layout")
-        values = leaves.unpack_from(buffer, start + r.layout_len)
-        self.add(lf.TOPIC_CHECKPOINT, t_ns, {
-            "cycle": r.cycle, "t_ns": t_ns, "state": cp.nested(paths, values),
-            "loop": {"previous_seq": r.previous_seq if r.known & 1 else None,
-                     "best_ns": r.best_ns if r.known & 2 else None, "last_t_ns": r.last_t_ns}}, r.cycle)
-
-    def flush(self, fsync: bool) -> None:
-        """Close the chunk in progress and hand everything to the OS; events on errors."""
-        self.mcap.flush()
-        if fsync:
-            self.sink.fsync()
-        if self.sink.errors > self.errors_reported:
-            self.errors_reported = self.sink.errors
-            self.event(self.last_t_ns, lf.LogLevel.ERROR,
-                       f"log write failed ({self.sink.errors} failures so far): {self.sink.last_error}"
-                       + ("; the log ends here" if self.sink.abandoned else "; retrying"))
-
-    def finish(self) -> None:
-        """The recorder's summary record, then MCAP's summary and footer."""
-        ending = "closed" if self.closed_by_recorder else "the ride process ended without closing the recorder"
-        self.mcap.add_metadata(lf.META_RECORDER, {
-            "drops": str(self.drops_logged), "write_errors": str(self.sink.errors),
-            "messages": str(self.messages), "ending": ending})
-        self.mcap.finish()
-        self.sink.flush()
-        self.sink.fsync()
-
-    def status(self, state: str, **more) -> bytes:
-        return (json.dumps({"state": state, "errors": self.sink.errors, "last_error": self.sink.last_error,
-                            "messages": self.messages, **more}) + "\n").encode()
-
-
-def _split(buffer: bytearray, pos: int, lengths: tuple[int, ...]) -> list[str]:
-    """The UTF-8 strings of lengths ``lengths`` starting at ``pos``."""
-    texts = []
-    for length in lengths:
-        texts.append(bytes(buffer[pos:pos + length]).decode("utf-8", "replace"))
-        pos += length
-    return texts
-
-
-def _read_exactly(fd: int, n: int) -> bytes:
-    data = b""
-    while len(data) < n:
-        chunk = os.read(fd, n - len(data))
-        if not chunk:
-            raise EOFError("the recorder closed the pipe during setup")
-        data += chunk
-    return data
-
-
-def _write_status(line: bytes) -> None:
-    """A status line to the parent; dropped if the parent is not reading (it only needs
-    the latest)."""
-    try:
-        os.write(1, line)
-    except OSError:
-        pass
-
-
-def serve_writer(fd: int, background: bool, ring_fd: int, ring_slots: int) -> int:
-    """The writer process: setup from stdin, then the records of the ring (the shared
-    file ``ring_fd`` of ``ring_slots`` slots, :class:`replay.ring.SlotRing`) until stdin
-    closes, the MCAP file into ``fd``, status lines on stdout; ``background``: run as
-    SCHED_IDLE (see :class:`Recorder`).  Returns the exit status."""
-    for name in ("SIGINT", "SIGTERM", "SIGXFSZ"):
-        if hasattr(signal, name):
-            signal.signal(getattr(signal, name), signal.SIG_IGN)
-    (length,) = struct.unpack("<I", _read_exactly(0, 4))
-    setup = json.loads(_read_exactly(0, length))
-    log = _LogWriter(fd, setup["metadata"])
-    if log.sink.errors:
-        os.write(1, log.status("failed"))
-        return 1
-    if background:  # from now on, only CPU time nothing else wants (the live server's threads inherit it)
-        try:
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-        except (AttributeError, OSError):  # not Linux
-            os.nice(19)
-    live = {}
-    if setup.get("live"):
-        from replay.live import LiveServer
-
-        try:
-            log.live = LiveServer(*setup["live"])
-        except ConfigError as err:
-            os.write(1, log.status("live failed", last_error=str(err)))
-            return 1
-        live = {"live_port": log.live.port}
-    os.write(1, log.status("ready", **live))
-    os.set_blocking(1, False)
-    os.set_blocking(0, False)
-    ring = SlotRing(ring_fd, ring_slots)
-    last_flush = last_fsync = time.monotonic()
-    reported_errors = 0
-    queue_open = True
-    broken = False
-    while queue_open:
-        if select.select([0], [], [], READ_INTERVAL_S)[0]:  # stdin only ever ends: the ride process is done
-            try:
-                queue_open = bool(os.read(0, 4096))
-            except BlockingIOError:
-                pass
-        try:
-            while (record := ring.take()) is not None:  # all the ring holds
-                if log.take(record) != len(record):
-                    raise LogFormatError(f"log writer got a {len(record)}-byte entry that is no whole record")
-        except LogFormatError as err:
-            log.event(log.last_t_ns, lf.LogLevel.ERROR, f"log writer stopped: {err}")
-            broken = True
-            break
-        now = time.monotonic()
-        if now - last_flush >= FLUSH_INTERVAL_S:
-            fsync = now - last_fsync >= FSYNC_INTERVAL_S
-            log.flush(fsync)
-            last_flush = now
-            if fsync:
-                last_fsync = now
-            if log.sink.errors != reported_errors:
-                reported_errors = log.sink.errors
-                _write_status(log.status("running"))
-    if not broken and ring.pending():
-        log.event(log.last_t_ns, lf.LogLevel.ERROR, "log writer: an incomplete record at the end of the ring")
-    ring.close()
-    if background:  # the ride is over: finish the file at normal priority where allowed
-        try:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        except (AttributeError, OSError):
-            pass
-    log.finish()
-    if log.live is not None:
-        log.live.stop()
-    os.set_blocking(1, True)
-    _write_status(log.status("closed"))
-    return 0
