@@ -21,7 +21,7 @@ The bound between "a gap of a few periods" and "not a gap at all" is
 :data:`RESTART_THRESHOLD` = 1024 sequence numbers: 1.0 s at the fastest control rate
 (1000 Hz), 5.1 s at 200 Hz.  A live link cannot lose that many samples in a row, because
 the ride loop gives up on a stream that has been silent for its read timeout (0.5 s by
-default, :class:`replay.ride.RideLoop`) long before; so a longer forward jump can only be a
+default, :class:`replay.vehicle.ride.RideLoop`) long before; so a longer forward jump can only be a
 restarted counter.  :data:`LATE_WINDOW` = 8: a number up to 8 behind the last accepted one
 is a reordered or repeated message (real links reorder by one or two); further back it is
 a restart.  A counter that restarts within 8 of the number it had reached reads as late,
@@ -29,7 +29,7 @@ and its messages are dropped until it passes that number (at most 8 periods).
 
 Users: the serial framing decoder (:mod:`htv_hw.transport.framing`) and the CAN sample
 assembler (:mod:`htv_hw.transport.can_codec`) count with it into
-:class:`~htv_hw.hal.LinkStats`; the ride loop (:mod:`replay.ride`) drops what it says to
+:class:`~htv_hw.hal.LinkStats`; the ride loop (:mod:`replay.vehicle.ride`) drops what it says to
 drop before the pipeline and passes the GAP count as ``samples_missed``; the replay engine
 and ``htv inspect`` recompute those counts from a log with it.
 """

@@ -5,7 +5,7 @@ API to a ride log's data: :func:`load` (every topic as a numpy structured array,
 :class:`RideArrays`; pandas DataFrames by :meth:`RideArrays.frame`) and :class:`RideLog`
 (metadata, configuration, counts, messages); docs/python-api.md describes them.  They
 are imported when first asked for (PEP 562), so that importing one module of the package
-(the recorder's writer process imports :mod:`replay.logformat`) does not import numpy."""
+(the recorder's writer process imports :mod:`replay.log.format`) does not import numpy."""
 
 from __future__ import annotations
 
@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING
 from htv_ctrl.version import lazy_version
 
 if TYPE_CHECKING:
-    from replay.arrays import RideArrays, load
-    from replay.logreader import RideLog
+    from replay.log.arrays import RideArrays, load
+    from replay.log.reader import RideLog
 
 __all__ = ["RideArrays", "RideLog", "__version__", "load"]
 
-_MODULE_OF = {"RideArrays": "replay.arrays", "load": "replay.arrays", "RideLog": "replay.logreader"}
+_MODULE_OF = {"RideArrays": "replay.log.arrays", "load": "replay.log.arrays", "RideLog": "replay.log.reader"}
 _version = lazy_version(__name__)
 
 

@@ -3,7 +3,7 @@
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from replay import logformat
+from replay.log import format as logformat
 
 
 def rewrite(source, target, message=lambda topic, seq, data: data, metadata=lambda name, data: data,

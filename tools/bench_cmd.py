@@ -8,7 +8,7 @@ recorder's cost on the control thread, overruns and drops per channel; optionall
 log writer stopped (SIGSTOP) for a while mid-run and busy processes beside the loop.
 replay — ``htv replay --check`` of a 10-minute 200 Hz simulated log (made once and kept,
 or --log), end to end and split into load, rerun and compare, as a multiple of real
-time; and the vectorised candidates' throughput (:mod:`replay.bench`).
+time; and the vectorised candidates' throughput (:mod:`replay.offline.bench`).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from replay.bench import bench_replay
+    from replay.offline.bench import bench_replay
 
     if args.log is not None and args.out is not None:
         raise ConfigError("give --log (a log to time) or --out (where to make one), not both")
@@ -131,9 +131,9 @@ def run_loop(args: argparse.Namespace) -> int:
 
     from htv_ctrl.config import ControllerConfig
     from htv_hw.hal import open_hal
-    from replay.pipeline import Pipeline
-    from replay.recorder import Recorder
-    from replay.ride import RideLoop
+    from replay.vehicle.pipeline import Pipeline
+    from replay.vehicle.recorder import Recorder
+    from replay.vehicle.ride import RideLoop
 
     check_outputs([Output("--out", args.out)], [], args.force)
     run_s = args.cycles / args.rate

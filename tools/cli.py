@@ -52,14 +52,14 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, help="print the htv version and exit")
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        from replay.logformat import software_version
+        from replay.log.format import software_version
 
         version = software_version()
         print(f"htv {version['htv']}" + (f" (git {version['git']})" if version["git"] else ""))
         parser.exit(0)
 
 
-#: a Sphinx role (:class:`~replay.identify.Excitation`, :func:`x <y>`) and a literal (``x``)
+#: a Sphinx role (:class:`~replay.vehicle.excitation.Excitation`, :func:`x <y>`) and a literal (``x``)
 _ROLE = re.compile(r":[a-z]+:`(?:~?([^`<]*?)\s*<[^`]*>|~([\w.]*\.)?([^`]*)|([^`]*))`")
 _LITERAL = re.compile(r"``([^`]*)``")
 

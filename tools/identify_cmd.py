@@ -2,7 +2,7 @@
 
 ``htv identify RIDE.mcap`` estimates pitch A43, B4 and yaw A66, B6 of eq (1) and each
 channel's constant (friction/bias) term from a log recorded with ``htv ride --excite``
-(replay.identify.identify_log; docs/identification.md), over the excitation's window or
+(replay.offline.identify.identify_log; docs/identification.md), over the excitation's window or
 ``--window T0 T1``, and prints them with their 95 % intervals, whether each is
 identified, and the fit quality (R², residual).  On a recovered log with gaps (``htv log
 recover``) it uses the data before the first gap and says where that ends (``data_ends``).  ``--figure FIT.png`` writes the fit
@@ -49,7 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _print_identification(path: str, summary: dict) -> None:
-    from replay.identify import seconds_span
+    from replay.offline.identify import seconds_span
 
     ends = "" if summary["data_ends"] is None else f"; {summary['data_ends']['text']}"
     print(f"{path}: identified over {seconds_span(*summary['window_s'])} of ride time{ends}")
@@ -81,8 +81,8 @@ def _print_what_if(w: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from htv_ctrl.errors import ConfigError
-    from replay import engine, identify, whatif
-    from replay.logreader import RideLog
+    from replay.offline import engine, identify, simulated, whatif
+    from replay.log.reader import RideLog
 
     if not args.what_if and (args.settings or args.filter is not None):
         raise ConfigError("--set and --filter need --what-if")
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"cannot write --figure {args.figure}: {err.strerror or err}") from None
         out["figure"] = args.figure
     if changed is not None:
-        out["what_if"] = identify.what_if_change(result, ride.config, changed, args.duration, args.scenario,
+        out["what_if"] = simulated.what_if_change(result, ride.config, changed, args.duration, args.scenario,
                                                  args.seed)
     if args.json:
         print(json.dumps(out, indent=2, ensure_ascii=False))

@@ -1,11 +1,11 @@
 """Summarise a ride log: duration, channels and rates, gaps, events, overruns, drops, configuration.
 
-Prints what ``replay.logreader.summarize`` finds in the log; ``--json`` prints it as one
+Prints what ``replay.log.reader.summarize`` finds in the log; ``--json`` prints it as one
 object (keys include duration_s, channels, events, overruns, drops, format_version,
 truncated_at, recovery_gaps).  Where a broken log stops, and the gaps a recovered one
 records (``htv log recover``), are said in sample time, the ride's own clock.  A
 what-if output (``htv replay --set … --out``) is summarised too
-(``replay.whatif.summarize_whatif``: source, settings, changed keys, cycles, channels).
+(``replay.offline.whatif.summarize_whatif``: source, settings, changed keys, cycles, channels).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def _listing(title: str, rows: list[str]) -> list[str]:
 
 
 def _whatif(s: dict, as_json: bool) -> int:
-    """Print the summary of a what-if output (replay.whatif.summarize_whatif)."""
+    """Print the summary of a what-if output (replay.offline.whatif.summarize_whatif)."""
     if as_json:
         print(json.dumps(s, indent=2, ensure_ascii=False))
         return 0
@@ -47,9 +47,9 @@ def _whatif(s: dict, as_json: bool) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from htv_ctrl.errors import LogFormatError
-    from replay.logreader import RideLog, summarize
-    from replay.recover import recovery_gaps
-    from replay.whatif import summarize_whatif
+    from replay.log.reader import RideLog, summarize
+    from replay.log.recover import recovery_gaps
+    from replay.offline.whatif import summarize_whatif
 
     try:
         log = RideLog.open(args.log)

@@ -30,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _recover(args: argparse.Namespace) -> int:
-    from replay.recover import recover
+    from replay.log.recover import recover
 
     check_outputs([Output("FIXED", args.fixed)], [("the broken log", args.broken)], args.force)
     report = recover(args.broken, args.fixed, force=args.force)

@@ -23,7 +23,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.paper import run_paper
+    from replay.offline.paper import run_paper
 
     check_outputs([Output("--out", args.out, directory=True)], [], args.force)
     summary = run_paper(args.out, args.duration)

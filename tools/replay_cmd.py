@@ -4,7 +4,7 @@
 logged raw samples and loop inputs and compares every recomputed command, estimate, gain,
 measurement and supervisor decision with the logged one, bit for bit, and checks the
 logged samples' integrity (checksum, sequence numbers, timestamps, status bits:
-:mod:`replay.integrity`, one ``INTEGRITY`` line per finding).  It prints the cycles
+:mod:`replay.offline.integrity`, one ``INTEGRITY`` line per finding).  It prints the cycles
 compared and the largest difference; exit status 0 on an exact match, 1 on any mismatch
 or finding (naming the first cycle and field that differ), 2 for a log that cannot be
 read (a duplicated or reordered message is named as such) — a truncated one is still
@@ -24,9 +24,9 @@ Foxglove.  With ``--check`` as well, the check runs against the changed configur
 reports the mismatches (exit 1), its JSON object holding the comparison as ``whatif``.
 ``--report DIR`` (with or without ``--set``/``--filter``) writes PNG figures and a metrics
 table (metrics.md, metrics.json) of the original, the what-if, the first-order-filter and
-the Kalman-filter runs into DIR (:mod:`replay.report`).
+the Kalman-filter runs into DIR (:mod:`replay.offline.report`).
 
-Several logs (``htv replay logs/*.mcap --check``) replay as a batch (:mod:`replay.batch`):
+Several logs (``htv replay logs/*.mcap --check``) replay as a batch (:mod:`replay.offline.batch`):
 ``--jobs N`` processes, or ``--scheduler tcp://HOST:PORT`` to send the jobs to a Dask
 distributed cluster (``pip install 'htv[cluster]'``).  One summary line per log and a
 total; ``--json`` prints ``{"logs": [one object per log], "totals": {...}}``; ``--out`` and
@@ -229,7 +229,7 @@ class _LinesInOrder:
 def _print_batch(results: list[dict], wall_s: float, as_json: bool) -> int:
     """Several logs' output after their lines (_LinesInOrder): the total, or one JSON
     object."""
-    from replay.batch import totals
+    from replay.offline.batch import totals
 
     total = {**totals(results), "wall_s": wall_s}
     if as_json:
@@ -246,7 +246,7 @@ def _print_batch(results: list[dict], wall_s: float, as_json: bool) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay import batch
+    from replay.offline import batch
 
     tasks = batch.plan(args.logs, args.check, args.settings, args.filter, args.out, args.report, args.force)
     outputs = [out for t in tasks for out in (Output("--out", t.out), Output("--report", t.report, directory=True))]

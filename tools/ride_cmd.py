@@ -11,7 +11,7 @@ Ctrl-C or SIGTERM, the ride ends with a controlled stop (the supervisor brings t
 rest upright, then disarms; at most --stop-time seconds, then the motors are cut; a second
 Ctrl-C cuts at once), then the log is closed.  The exit status says how the ride ended
 (listed below); a simulated ride's log carries the simulator's truth on /htv/truth.  --excite makes it an identification ride: a known
-band-limited torque is added to the commands (replay.identify.Excitation, recorded in
+band-limited torque is added to the commands (replay.vehicle.excitation.Excitation, recorded in
 the log) so that ``htv identify`` can estimate the plant from the log.
 """
 
@@ -26,15 +26,15 @@ import sys
 from htv_ctrl.errors import ConfigError
 from htv_hw.hal import open_hal
 from htv_hw.sim.hal import SimHal
-from replay.pipeline import ride_pipeline
-from replay.recorder import Recorder
-from replay.ride import DEFAULT_STOP_TIMEOUT_S, STOPS, RideLoop
+from replay.vehicle.excitation import ride_pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import DEFAULT_STOP_TIMEOUT_S, STOPS, RideLoop
 from tools.options import (add_controller_options, add_vehicle_options, controller_config, number,
                            refuse_vehicle_options, rider_file, seed, vehicle_options)
 from tools.paths import Output, check_outputs
 
 
-#: the exit status of each way a ride ends (the summary's ``stop``, :data:`replay.ride.STOPS`);
+#: the exit status of each way a ride ends (the summary's ``stop``, :data:`replay.vehicle.ride.STOPS`);
 #: 2 is bad input, before anything moves
 EXIT_STATUS = {"completed": 0, "operator": 0, "cut": 3, "fallen": 4, "link lost": 5, "log error": 6, "shutdown": 7,
                "never armed": 8}
@@ -93,14 +93,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def excitation(args: argparse.Namespace):
-    """The --excite options' Excitation (replay.identify, validated), or None."""
+    """The --excite options' Excitation (replay.offline.identify, validated), or None."""
     given = [flag for flag in ("excite_torque", "excite_band", "excite_window", "excite_seed")
              if getattr(args, flag) is not None]
     if not args.excite:
         if given:
             raise ConfigError(f"--{given[0].replace('_', '-')} needs --excite")
         return None
-    from replay.identify import Excitation
+    from replay.vehicle.excitation import Excitation
 
     default = Excitation()
     start, stop = args.excite_window or (default.start_s, min(default.stop_s, args.duration))

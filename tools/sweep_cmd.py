@@ -7,13 +7,13 @@ measures each ride from the simulator's truth: whether and when it fell, how lon
 motors drove on the ground, the fastest motor cut on a vehicle still upright, the time
 from the fault to rest and the pitch there, the true and estimated pitch IAE, the yaw
 IAE, the effort, the start and end gains and the closed-loop ωn and ξ those end gains give the
-rider's true linearised plant (replay.sweep; docs/sweep.md).  Ranges are
+rider's true linearised plant (replay.offline.sweep; docs/sweep.md).  Ranges are
 START:STOP:STEP, inclusive; lists are comma-separated (faults: ``;``, since one fault
 entry may join several faults with commas); every flag repeats.  ``--jobs N`` rides in
 N processes, ``--scheduler tcp://HOST:PORT`` on a Dask cluster.  Prints the totals per
 fault (``--json``: ``{"rides": [...], "totals": {...}}``); ``--report DIR`` writes
 sweep.md, sweep.json and figures.  Exit status 0 when the sweep ran, whatever it found
-(a ride that raised is a row with its error); 2 for bad arguments (replay.sweep_report
+(a ride that raised is a row with its error); 2 for bad arguments (replay.offline.sweep_report
 writes the report).
 """
 
@@ -22,8 +22,8 @@ from __future__ import annotations
 import argparse
 import json
 
-from replay import sweep, sweep_report
-from replay.controllers import CONTROLLERS
+from replay.offline import sweep, sweep_report
+from replay.offline.controllers import CONTROLLERS
 from htv_ctrl.errors import ConfigError
 from tools.options import SEED_MAX, count, number
 from tools.paths import Output, make_directory

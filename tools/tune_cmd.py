@@ -5,7 +5,7 @@ plant from a log recorded with ``htv ride --excite`` (as ``htv identify``), then
 ωn, ξ, γ and γ_r of both regulators by differential evolution on the identified model
 driven by the disturbance reconstructed from the log, rejecting every candidate whose
 closed loop is unstable or that exceeds the tilt, torque or duty limits
-(replay.tune; docs/tuning.md).  Writes the tuned configuration, which ``htv ride
+(replay.offline.tune; docs/tuning.md).  Writes the tuned configuration, which ``htv ride
 --config TUNED.toml`` accepts, and prints the before/after comparison (``--json``: one
 object); ``--report DIR`` adds tune.md, tune.json and tune.png.  Exit 1 when no
 candidate keeps within the limits; bad input (objective, log, a log that cannot be
@@ -53,7 +53,7 @@ def _value(summary: dict, key: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.tune import OBJECTIVES, NoSafeCandidate, bounds_sentence, tune_log, write_report
+    from replay.offline.tune import OBJECTIVES, NoSafeCandidate, bounds_sentence, tune_log, write_report
 
     if args.objective not in OBJECTIVES:
         raise ConfigError(f"--objective must be one of {', '.join(OBJECTIVES)}, got {args.objective!r}")

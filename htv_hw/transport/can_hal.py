@@ -131,7 +131,7 @@ class CanPlayerHal(CanHal):
     """The host's end of a recorded bus (``can:player:FILE``, a
     :class:`~htv_hw.transport.can_log.PlayerBus`): the frames come as fast as the host
     reads them, and :meth:`clock_ns` keeps the recording's time, so the host decides as
-    it did live — each sample's lateness (:class:`replay.ride.Lateness`) comes from the
+    it did live — each sample's lateness (:class:`replay.vehicle.ride.Lateness`) comes from the
     recorded arrival of its frames, not from how fast (or how unevenly) this machine
     plays them.
 

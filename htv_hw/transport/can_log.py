@@ -7,7 +7,7 @@ logging format, ``.asc`` Vector ASCII, ``.log`` candump/can-utils log
 (``candump -l``; ``canplayer -I FILE`` plays it onto a real bus).  Timestamps [s since
 1970, the host's wall clock] say when the host read a received frame and when it sent
 one, not the interface's own receive stamp: the host's decisions depend on when it got
-each sample (its lateness, :class:`replay.ride.Lateness`), so that is the time a
+each sample (its lateness, :class:`replay.vehicle.ride.Lateness`), so that is the time a
 replay (:class:`PlayerBus`) must reproduce.  Frames that waited in the receive queue
 (at start-up, behind a stalled host) show when they were read.
 """

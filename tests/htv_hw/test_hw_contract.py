@@ -20,8 +20,8 @@ from htv_hw.emulator import McuEmulator
 from htv_hw.hal import PwmCommand, Status, open_hal
 from htv_hw.sim.vehicle import SimVehicle
 from htv_hw.transport.can_hal import CanDeviceLink
-from replay.pipeline import Pipeline
-from replay.ride import ride
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.ride import ride
 
 RATE = 200.0
 _channels = itertools.count()

@@ -16,12 +16,12 @@ from htv_hw.emulator import DeviceLink, McuEmulator
 from htv_hw.sim.vehicle import SimVehicle
 from htv_hw.transport.pty import PtyDeviceLink, open_pty
 from htv_hw.transport.serial_hal import SerialHal
-from replay import engine
-from replay import logformat as lf
-from replay.logreader import RideLog
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.offline import engine
+from replay.log import format as lf
+from replay.log.reader import RideLog
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
 
 from stream_edits import AT, duplicate, restart, stall, swap
 

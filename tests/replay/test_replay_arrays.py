@@ -16,9 +16,9 @@ from mcap.reader import make_reader
 import replay
 from htv_ctrl.errors import LogFormatError
 from log_rewrite import rewrite
-from replay import logformat as lf
-from replay.arrays import schema_fields
-from replay.logreader import RideLog
+from replay.log import format as lf
+from replay.log.arrays import schema_fields
+from replay.log.reader import RideLog
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data"

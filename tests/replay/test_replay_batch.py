@@ -1,4 +1,4 @@
-"""Batch replay (replay/batch.py): three recorded sim rides and a corrupt file give the same
+"""Batch replay (replay/offline/batch.py): three recorded sim rides and a corrupt file give the same
 results serially, in a process pool and on a local Dask cluster; the corrupt log is
 reported and the others still run; outputs are written per log; a bad or unreachable
 scheduler and a missing Dask are one-line ConfigErrors."""
@@ -12,8 +12,8 @@ from dask.distributed import LocalCluster
 from mcap.reader import make_reader
 
 from htv_ctrl.errors import ConfigError
-from replay import batch, engine
-from replay.logreader import RideLog
+from replay.offline import batch, engine
+from replay.log.reader import RideLog
 
 from cli_runner import htv
 

@@ -10,7 +10,7 @@ from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.metrics import control_effort, iae
 from htv_ctrl.model import PlantChannel
-from replay.candidates import Candidates, ChannelInputs, closed_loop_radius, measure_throughput, simulate
+from replay.offline.candidates import Candidates, ChannelInputs, closed_loop_radius, measure_throughput, simulate
 
 STEPS = 600
 

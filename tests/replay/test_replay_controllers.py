@@ -1,4 +1,4 @@
-"""The named controller configurations (replay.controllers): each builds, ``paper`` is the
+"""The named controller configurations (replay.offline.controllers): each builds, ``paper`` is the
 paper's printed law, ``lqr`` is the Riccati solution on the nominal plant and rides."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from htv_ctrl.config import ControllerConfig, RegulatorConfig
 from htv_ctrl.controller import Controller
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.model import NOMINAL_RIDER_KG, RIDERS, linearise, rider_of, vehicle_params
-from replay import controllers, sweep
+from replay.offline import controllers, sweep
 
 PLANT_KEYS = {"a_pos", "a_vel", "b"}   # the vehicle's nominal plant, shared by every controller
 

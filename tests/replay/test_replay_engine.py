@@ -9,11 +9,11 @@ import pytest
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import LogFormatError
 from htv_hw.hal import open_hal
-from replay import engine
-from replay.logreader import RideLog
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.offline import engine
+from replay.log.reader import RideLog
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
 
 from log_rewrite import rewrite
 

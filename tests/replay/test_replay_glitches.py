@@ -8,8 +8,8 @@ from htv_ctrl.config import ControllerConfig
 from htv_ctrl.model import rider_of
 from htv_ctrl.supervisor import Mode
 from htv_hw.hal import open_hal
-from replay.pipeline import Pipeline
-from replay.ride import RideLoop
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.ride import RideLoop
 
 
 def _ride(rider, faults, duration, hal_wrapper=None):

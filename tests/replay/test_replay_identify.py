@@ -12,11 +12,11 @@ from htv_ctrl.model import RIDERS, PlantChannel, linearise, vehicle_params
 from htv_ctrl.supervisor import Mode
 from htv_hw.sim.hal import SimHal
 from htv_hw.sim.vehicle import SimVehicle
-from replay.identify import (IDENTIFICATION_NIS_THRESHOLD, Excitation, ExcitedPipeline, IdentificationError,
-                             KnownParameters, RideArrays, fit_figure, identification_config, identify, rider_for,
-                             simulate_ride, what_if)
-from replay.pipeline import Pipeline
-from replay.ride import ride
+from replay.vehicle.excitation import IDENTIFICATION_NIS_THRESHOLD, Excitation, ExcitedPipeline, identification_config
+from replay.offline.identify import IdentificationError, KnownParameters, RideArrays, fit_figure, identify
+from replay.offline.simulated import rider_for, simulate_ride, what_if
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.ride import ride
 
 RIDES = [("60", 1), ("60", 2), ("85", 1), ("85", 2)]
 

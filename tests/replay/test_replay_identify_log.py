@@ -10,13 +10,14 @@ from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_ctrl.model import RIDERS, linearise, vehicle_params
 from htv_hw.sim.hal import SimHal
 from htv_hw.sim.vehicle import SimVehicle
-from replay import engine
-from replay import logformat as lf
-from replay.identify import (Excitation, ExcitedPipeline, IdentificationError, RideArrays, identify_log,
-                             what_if_change)
-from replay.logreader import RideLog
-from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.offline import engine
+from replay.log import format as lf
+from replay.vehicle.excitation import Excitation, ExcitedPipeline
+from replay.offline.identify import IdentificationError, RideArrays, identify_log
+from replay.offline.simulated import what_if_change
+from replay.log.reader import RideLog
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
 
 EXCITATION = Excitation(start_s=8.0, stop_s=30.0, seed=3)
 

@@ -9,8 +9,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from replay.engine import check, load_ride
-from replay.logreader import RideLog
+from replay.offline.engine import check, load_ride
+from replay.log.reader import RideLog
 
 DATA = pathlib.Path(__file__).resolve().parent.parent / "data"
 KEPT = sorted(DATA.glob("fmt*.mcap"))

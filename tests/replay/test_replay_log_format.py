@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.devices import DeviceSet
-from replay import logformat as lf
+from replay.log import format as lf
 
 
 def _bits(x: float) -> bytes:

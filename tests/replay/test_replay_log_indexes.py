@@ -21,10 +21,10 @@ from mcap.reader import make_reader
 from mcap.records import Message, MessageIndex
 from mcap.stream_reader import StreamReader
 
-from replay import logformat as lf
-from replay import logreader
-from replay.logreader import RideLog
-from replay.recover import recover
+from replay.log import format as lf
+from replay.log import reader as logreader
+from replay.log.reader import RideLog
+from replay.log.recover import recover
 
 from cli_runner import htv
 

@@ -11,9 +11,9 @@ from mcap.writer import Writer
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.devices import DeviceSet
-from replay import logformat as lf
-from replay.logreader import RideLog
-from replay.recover import META_RECOVERY, recover
+from replay.log import format as lf
+from replay.log.reader import RideLog
+from replay.log.recover import META_RECOVERY, recover
 
 _spec = importlib.util.spec_from_file_location("replay_log_recording",
                                                Path(__file__).with_name("test_replay_log_recorder.py"))

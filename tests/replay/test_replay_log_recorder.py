@@ -1,7 +1,7 @@
 """The recorder: real pipeline cycles in, a real MCAP file out, read back exactly.
 
 The samples are made with the device adapters' own ``counts()`` from a gentle synthetic
-sway; every PipelineOutput comes from running the real :class:`replay.pipeline.Pipeline`.
+sway; every PipelineOutput comes from running the real :class:`replay.vehicle.pipeline.Pipeline`.
 The recorders here run their writer at normal priority (``background=False``): the machine
 running the tests may be saturated by other jobs, and a SCHED_IDLE writer would then lag
 and the tests would measure the machine; one test checks the default.
@@ -32,10 +32,10 @@ from htv_ctrl.errors import ConfigError
 from htv_hw.devices import DeviceSet
 from htv_hw.devices.calibration import Calibration
 from htv_hw.hal import Sample, Status
-from replay import logformat as lf
-from replay.logreader import RideLog, summarize
-from replay.pipeline import Pipeline
-from replay.recorder import CycleTiming, Recorder
+from replay.log import format as lf
+from replay.log.reader import RideLog, summarize
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import CycleTiming, Recorder
 
 REPO = Path(__file__).resolve().parents[2]
 CYCLE_TOPICS = (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR, lf.TOPIC_COMMAND,

@@ -18,8 +18,8 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from replay.logreader import RideLog
-from replay.recover import META_GAP, META_RECOVERY, recover
+from replay.log.reader import RideLog
+from replay.log.recover import META_GAP, META_RECOVERY, recover
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from cli_runner import htv
-from replay import engine
-from replay.logreader import RideLog
+from replay.offline import engine
+from replay.log.reader import RideLog
 
 #: the pitch law's setpoint moves only while the supervisor pushes back
 SPEED_MAX = 0.3

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from replay import engine, report, whatif
-from replay.logreader import RideLog
+from replay.offline import engine, report, whatif
+from replay.log.reader import RideLog
 
 from cli_runner import htv
 

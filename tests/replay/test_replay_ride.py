@@ -7,8 +7,8 @@ import pytest
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.model import rider_of
 from htv_hw.hal import open_hal
-from replay.pipeline import Pipeline
-from replay.ride import ride
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.ride import ride
 
 
 def _ride(rider, scenario="lean-and-turn", duration=30.0, settings=(), seed=2):

@@ -13,12 +13,12 @@ from htv_ctrl.supervisor import Mode
 from htv_hw.hal import Status
 from htv_hw.sim.hal import SimHal
 from htv_hw.sim.vehicle import SimVehicle
-from replay import engine
-from replay.logformat import TOPIC_SAMPLE
-from replay.logreader import RideLog
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.offline import engine
+from replay.log.format import TOPIC_SAMPLE
+from replay.log.reader import RideLog
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
 
 
 def test_a_silent_host_at_speed_is_caught_by_the_fallback_and_takes_the_motors_back(tmp_path):

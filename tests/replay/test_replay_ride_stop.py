@@ -11,12 +11,12 @@ from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.supervisor import StopRequest
 from htv_hw.hal import open_hal
-from replay import engine
-from replay import logformat as lf
-from replay.logreader import RideLog
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.offline import engine
+from replay.log import format as lf
+from replay.log.reader import RideLog
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
 
 RATE = 200.0
 

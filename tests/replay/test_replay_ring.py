@@ -14,13 +14,13 @@ from htv_ctrl.config import ControllerConfig
 from htv_hw.devices import DeviceSet
 from htv_hw.sim.vehicle import SampleTruth
 from htv_hw.hal import open_hal
-from replay import logformat as lf
-from replay.engine import check
-from replay.logreader import RideLog
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
-from replay.ride import RideLoop
-from replay.ring import SLOT_BYTES, SlotRing, slots_for
+from replay.log import format as lf
+from replay.offline.engine import check
+from replay.log.reader import RideLog
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
+from replay.vehicle.ring import SLOT_BYTES, SlotRing, slots_for
 
 _spec = importlib.util.spec_from_file_location("replay_log_recording",
                                                Path(__file__).with_name("test_replay_log_recorder.py"))

@@ -13,12 +13,12 @@ from collections import deque
 
 from htv_ctrl.config import ControllerConfig
 from htv_hw.hal import Hal, PwmCommand, Sample, open_hal
-from replay import engine
-from replay import logformat as lf
-from replay.logreader import RideLog, summarize
-from replay.pipeline import Pipeline
-from replay.recorder import Recorder
-from replay.ride import RideLoop
+from replay.offline import engine
+from replay.log import format as lf
+from replay.log.reader import RideLog, summarize
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.recorder import Recorder
+from replay.vehicle.ride import RideLoop
 
 from stream_edits import AT, duplicate, restart, stall, swap
 

@@ -17,8 +17,8 @@ from htv_hw.sim.hal import SimHal
 from htv_hw.sim.plant import PlantParams
 from htv_hw.sim.scenario import Profile, Scenario
 from htv_hw.sim.vehicle import SimVehicle
-from replay.pipeline import Pipeline
-from replay.ride import ride
+from replay.vehicle.pipeline import Pipeline
+from replay.vehicle.ride import ride
 
 CFG = ControllerConfig()
 SUP = CFG.supervisor

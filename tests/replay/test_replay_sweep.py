@@ -14,9 +14,9 @@ from htv_hw.hal import open_hal
 from htv_hw.sim.drive import BridgeMode
 from htv_hw.sim.plant import PlantParams
 from htv_hw.sim.vehicle import SampleTruth
-from replay import sweep, sweep_report
-from replay.pipeline import ride_pipeline
-from replay.ride import RideLoop
+from replay.offline import sweep, sweep_report
+from replay.vehicle.excitation import ride_pipeline
+from replay.vehicle.ride import RideLoop
 
 #: the per-ride fields issue 9 names, exactly
 ISSUE_FIELDS = ("rider_kg", "height_m", "scenario", "fault", "seed", "controller", "fell", "fell_at_s",

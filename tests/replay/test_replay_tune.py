@@ -1,4 +1,4 @@
-"""Gain tuning on the identified plant (replay.tune), on a short simulated identification ride."""
+"""Gain tuning on the identified plant (replay.offline.tune), on a short simulated identification ride."""
 
 import math
 
@@ -9,8 +9,10 @@ from htv_ctrl.closedloop import zero_order_hold
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.model import PlantChannel
-from replay.identify import Excitation, identify, simulate_ride
-from replay.tune import (PENALTY, NoSafeCandidate, SearchSpace, TuneError, TuneLimits, build_problem, markdown,
+from replay.vehicle.excitation import Excitation
+from replay.offline.identify import identify
+from replay.offline.simulated import simulate_ride
+from replay.offline.tune import (PENALTY, NoSafeCandidate, SearchSpace, TuneError, TuneLimits, build_problem, markdown,
                          reconstruct_disturbance, tune, write_report)
 
 EXCITATION = Excitation(start_s=5.0, stop_s=14.0, seed=1)
@@ -146,7 +148,7 @@ def test_parameters_on_a_bound_of_the_search_box_are_named(tuned):
     within 1 % of a bound counts (relative to the bound, or to the width at a zero bound)."""
     import dataclasses
 
-    from replay.tune import bounds_sentence
+    from replay.offline.tune import bounds_sentence
 
     bounds = tuned.problem.space.bounds
     high_w, (low_g, high_g) = bounds["pitch", "omega_n"][1], bounds["yaw", "gamma"]

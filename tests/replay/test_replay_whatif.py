@@ -10,8 +10,9 @@ from mcap.reader import make_reader
 
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
-from replay import engine, logformat, whatif
-from replay.logreader import RideLog
+from replay.offline import engine, whatif
+from replay.log import format as logformat
+from replay.log.reader import RideLog
 
 from cli_runner import htv
 

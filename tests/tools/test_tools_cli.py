@@ -34,7 +34,7 @@ def test_help_lists_every_subcommand():
 def test_a_subcommand_loads_its_own_module_only():
     loaded = _modules_loaded(["inspect", "--help"])
     assert "'tools.inspect_cmd'" in loaded
-    assert "tools.ride_cmd" not in loaded and "replay.pipeline" not in loaded and "htv_hw.sim" not in loaded
+    assert "tools.ride_cmd" not in loaded and "replay.vehicle.pipeline" not in loaded and "htv_hw.sim" not in loaded
 
 
 def test_an_unknown_subcommand_is_one_line_with_status_2():

@@ -132,7 +132,7 @@ def test_the_progress_bar_on_a_zero_width_terminal_draws_nothing_and_the_replay_
 @pytest.mark.parametrize("jobs", [1, 2])
 def test_a_batch_hands_over_each_logs_result_as_it_finishes(jobs):
     """What lets `htv replay LOGS…` print a log's line as soon as that log is done."""
-    from replay import batch
+    from replay.offline import batch
 
     logs = [LOG, str(DATA / "fmt2-lpf-60kg.mcap"), str(DATA / "fmt2-faults.mcap")]
     handed: dict[int, dict] = {}

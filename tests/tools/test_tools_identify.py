@@ -98,9 +98,9 @@ def test_an_excited_log_stores_the_riders_own_configuration(excited_ride_log):
     """The identification ride's raised NIS threshold is the replay's to rebuild, not the
     configuration's: `htv tune` and the what-if start from what the rider rides."""
     from htv_ctrl.config import ControllerConfig
-    from replay import engine
-    from replay.identify import IDENTIFICATION_NIS_THRESHOLD, ExcitedPipeline
-    from replay.logreader import RideLog
+    from replay.offline import engine
+    from replay.vehicle.excitation import IDENTIFICATION_NIS_THRESHOLD, ExcitedPipeline
+    from replay.log.reader import RideLog
 
     ride = engine.load_ride(RideLog.open(excited_ride_log))
     assert ride.config == ControllerConfig()

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from replay import logformat as lf
-from replay.logreader import RideLog
+from replay.log import format as lf
+from replay.log.reader import RideLog
 
 REPO = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location(

@@ -62,8 +62,8 @@ def test_importing_a_package_imports_no_more_than_its_module_needs():
     import subprocess
     import sys
 
-    probe = ("import sys, replay.ring, htv_ctrl.errors; import replay, htv_ctrl, htv_hw, tools; "
-             "print(sorted(m for m in ('numpy', 'replay.arrays', 'replay.logreader', 'importlib.metadata') "
+    probe = ("import sys, replay.vehicle.ring, htv_ctrl.errors; import replay, htv_ctrl, htv_hw, tools; "
+             "print(sorted(m for m in ('numpy', 'replay.log.arrays', 'replay.log.reader', 'importlib.metadata') "
              "if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr

@@ -23,7 +23,7 @@ def test_summary_has_every_controller_and_rider_with_the_metrics(paper_run):
     seen = {(r["study"], r["controller"], r["rider"]) for r in summary["results"]}
     for controller in ("adaptive", "fixed"):        # Table 2's law and its fixed-gain twin
         assert ("table2", controller, "60") in seen
-    for controller in ("paper", "fixed", "lqr"):    # the named configurations (replay.controllers)
+    for controller in ("paper", "fixed", "lqr"):    # the named configurations (replay.offline.controllers)
         for rider in ("60", "85"):
             assert ("riders", controller, rider) in seen
     for r in summary["results"]:

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from replay import logformat
+from replay.log import format as logformat
 
 from cli_runner import htv
 from log_rewrite import rewrite

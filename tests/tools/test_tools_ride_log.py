@@ -12,10 +12,10 @@ import pytest
 
 from htv_ctrl.config import ControllerConfig
 from htv_hw.hal import open_hal
-from replay import logformat
-from replay.logreader import RideLog
-from replay.pipeline import ride_pipeline
-from replay.ride import RideLoop
+from replay.log import format as logformat
+from replay.log.reader import RideLog
+from replay.vehicle.excitation import ride_pipeline
+from replay.vehicle.ride import RideLoop
 
 from cli_runner import htv
 

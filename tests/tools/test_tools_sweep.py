@@ -5,8 +5,8 @@ import json
 import jsonschema
 import pytest
 
-from replay.sweep import RESULT_SCHEMA
-from replay.sweep_report import REPORT_FILES
+from replay.offline.sweep import RESULT_SCHEMA
+from replay.offline.sweep_report import REPORT_FILES
 
 from tools.cli import main
 

@@ -1,17 +1,17 @@
 """The replay engine: rerun a ride log through the exact pipeline and check it bit for bit.
 
 A ride log holds every input the pipeline had (the raw samples and the ``samples_missed``,
-``late_periods`` and ``stop_request`` the ride loop passed with each, :mod:`replay.ride`)
+``late_periods`` and ``stop_request`` the ride loop passed with each, :mod:`replay.vehicle.ride`)
 and the configuration it was built from (ControllerConfig and DeviceSet in the log's
 metadata).  :func:`load_ride` reads those inputs and the logged outputs — the
 ``/htv/command``, ``/htv/estimate``, ``/htv/regulator`` and ``/htv/measurements``
 messages of every cycle, the supervisor's mode changes (``/htv/supervisor``) and its
 events (``/htv/events``, those not raised by the ride loop or the recorder) — in one pass
-over the file.  :func:`replay` builds :class:`~replay.pipeline.Pipeline` from the logged
+over the file.  :func:`replay` builds :class:`~replay.vehicle.pipeline.Pipeline` from the logged
 (or a given) configuration and runs every sample through it in order, exactly as
-:meth:`replay.ride.RideLoop.run` does; :func:`compare` sets the recomputed values against
+:meth:`replay.vehicle.ride.RideLoop.run` does; :func:`compare` sets the recomputed values against
 the logged ones with ``==`` (NaN equal to NaN) and checks the logged inputs' integrity
-(:mod:`replay.integrity`); :func:`check` does all three.
+(:mod:`replay.offline.integrity`); :func:`check` does all three.
 
 A truncated log replays up to its last complete cycle (``LoggedRide.truncated_at`` says
 where the file stops); a recovered log with gaps (``htv log recover``) replays its readable
@@ -36,14 +36,14 @@ import numpy as np
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
 from htv_hw.sequence import classify
-from replay import logformat as lf
-from replay.integrity import Finding, findings
-from replay.logreader import ChannelMessages, RideLog, Truncation
-from replay.pipeline import ride_pipeline
-from replay.progress import progress
-from replay.recorder import DIAGNOSTIC_SOURCES
-from replay.recover import Gap, recovery_gaps
-from replay.ride import Lateness
+from replay.log import format as lf
+from replay.offline.integrity import Finding, findings
+from replay.log.reader import ChannelMessages, RideLog, Truncation
+from replay.vehicle.excitation import ride_pipeline
+from replay.offline.progress import progress
+from replay.vehicle.recorder import DIAGNOSTIC_SOURCES
+from replay.log.recover import Gap, recovery_gaps
+from replay.vehicle.ride import Lateness
 
 #: the /htv/command fields compared on every cycle (their names in reports), in message order
 COMMAND_FIELDS: tuple[str, ...] = (
@@ -126,8 +126,8 @@ class LoggedRide:
     flags)} for each /htv/supervisor message; ``events`` {cycle: [(level, name,
     message)]} of the supervisor's events; the logged ``config`` (ControllerConfig) and
     ``devices`` (DeviceSet); ``path``; ``truncated_at`` (:class:`Truncation` or None);
-    ``excitation`` (:class:`~replay.identify.Excitation` of an identification ride, else None);
-    for a recovered log with gaps (:func:`replay.recover.recovery_gaps`), its ``gaps``
+    ``excitation`` (:class:`~replay.vehicle.excitation.Excitation` of an identification ride, else None);
+    for a recovered log with gaps (:func:`replay.log.recover.recovery_gaps`), its ``gaps``
     and all its readable ``stretches`` (:class:`Stretch`), of which this ride holds the
     first, from cycle 0 (both empty for a log without gaps)."""
 
@@ -166,7 +166,7 @@ class ReplayResult:
     ``events[cycle]`` (the supervisor's events, (level, name, message)); and
     ``expected_missed[cycle]``, the samples missed the sequence numbers give [1], and
     ``expected_late[cycle]``, the periods late the timestamps and logged arrival times
-    give (:class:`replay.ride.Lateness`) [1]."""
+    give (:class:`replay.vehicle.ride.Lateness`) [1]."""
 
     t_ns: list[int]
     values: dict[str, tuple]
@@ -209,7 +209,7 @@ class CheckReport:
     ``max_abs_diff`` (the largest |logged − recomputed| over numeric fields; inf where
     one side is NaN and the other not), ``first_mismatch`` (:class:`Mismatch` or None),
     ``truncated_at`` (where an unreadable log stopped, or None) and ``findings``, what is
-    wrong with the logged inputs themselves (:mod:`replay.integrity`)."""
+    wrong with the logged inputs themselves (:mod:`replay.offline.integrity`)."""
 
     path: str
     cycles: int
@@ -297,11 +297,11 @@ _UNDECODABLE, _OUT_OF_ORDER, _FIELD_MISSING = range(3)
 
 
 def _excitation(log: RideLog):
-    """The log's ``htv.excitation`` record as an :class:`~replay.identify.Excitation`, or None."""
+    """The log's ``htv.excitation`` record as an :class:`~replay.vehicle.excitation.Excitation`, or None."""
     record = log.metadata.get(lf.META_EXCITATION)
     if record is None:
         return None
-    from replay.identify import Excitation
+    from replay.vehicle.excitation import Excitation
 
     try:
         return Excitation.from_dict(json.loads(record["json"]))
@@ -393,7 +393,7 @@ def _collector_paused():
 
 def data_ends(ride: LoggedRide) -> dict | None:
     """Where the data of a recovered ``ride`` ends — its first stretch, all that
-    :func:`load_ride` loads and :mod:`replay.identify` and :mod:`replay.tune` use — in
+    :func:`load_ride` loads and :mod:`replay.offline.identify` and :mod:`replay.offline.tune` use — in
     ride time (since the first cycle, the time they work in) [s]: ``data_ends_s`` (the
     last cycle plus one period), ``gaps`` ([start_s, end_s or None for the end of the
     log] each), ``later_stretches`` (not used) and a ``text`` saying so.  A log that
@@ -556,7 +556,7 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     the ride loop does: filters start at the first sample, ``samples_missed`` as logged,
     Step 5 after each output.  Per-cycle results in a :class:`ReplayResult`.
     ``show_progress``: draw a bar over the cycles (None: when stderr is a terminal,
-    :mod:`replay.progress`).
+    :mod:`replay.offline.progress`).
 
     With a configuration or devices other than the logged ones the replay is open loop:
     the vehicle moved as logged, so what the pipeline knows of that motion from its own
@@ -671,7 +671,7 @@ def compare(ride: LoggedRide, result: ReplayResult) -> CheckReport:
     event of ``result`` against the logged one in ``ride`` (``==``, NaN equal to NaN),
     the logged ``samples_missed`` against the sequence numbers and ``late_periods``
     against the timestamps and arrival times (where the log has them); the logged inputs'
-    integrity (:func:`replay.integrity.findings`); the :class:`CheckReport`."""
+    integrity (:func:`replay.offline.integrity.findings`); the :class:`CheckReport`."""
     n = ride.cycles
     if result.cycles != n:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {n}")

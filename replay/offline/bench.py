@@ -1,13 +1,13 @@
 """The replay benchmark (``htv bench replay``): how fast ``htv replay --check`` runs.
 
 :func:`bench_replay` times the exact check of a ride log end to end — open, load
-(:func:`replay.engine.load_ride`), rerun (:func:`replay.engine.replay`) and compare
-(:func:`replay.engine.compare`): ``htv replay LOG --check``'s own job,
-:func:`replay.batch.replay_log` — and splits that time into its three parts.
+(:func:`replay.offline.engine.load_ride`), rerun (:func:`replay.offline.engine.replay`) and compare
+(:func:`replay.offline.engine.compare`): ``htv replay LOG --check``'s own job,
+:func:`replay.offline.batch.replay_log` — and splits that time into its three parts.
 ``speedup`` is the log's duration over the end-to-end time (the "× real time"
 ``htv replay --check`` prints).  It also reports
 the vectorised candidates' throughput, candidate-steps per second, of
-:func:`replay.candidates.measure_throughput`.
+:func:`replay.offline.candidates.measure_throughput`.
 
 Without a log it makes one: :data:`LOG_SECONDS` of the simulated vehicle at
 :data:`LOG_RATE_HZ` (lean-and-turn, 85 kg rider, seed 0), unpaced — as fast as the
@@ -26,14 +26,14 @@ import time
 from pathlib import Path
 
 from htv_ctrl.errors import ConfigError, LogFormatError
-from replay.logreader import RideLog
+from replay.log.reader import RideLog
 
 #: the benchmark log's length [s] and rate [Hz]: 10 minutes at 200 Hz
 LOG_SECONDS = 600.0
 LOG_RATE_HZ = 200.0
 #: the sources a recorded simulated ride runs (packages and files): their digest keys the kept log
-_RIDE_SOURCES = ("htv_ctrl", "htv_hw", "replay/pipeline.py", "replay/ride.py", "replay/recorder.py",
-                 "replay/logformat.py", "replay/bench.py")
+_RIDE_SOURCES = ("htv_ctrl", "htv_hw", "replay/vehicle/pipeline.py", "replay/vehicle/ride.py", "replay/vehicle/recorder.py",
+                 "replay/log/format.py", "replay/offline/bench.py")
 
 
 def default_log_path(seconds: float = LOG_SECONDS, rate_hz: float = LOG_RATE_HZ) -> Path:
@@ -63,9 +63,9 @@ def make_log(path, seconds: float = LOG_SECONDS, rate_hz: float = LOG_RATE_HZ) -
     record it to ``path`` (overwritten); the ride loop's summary."""
     from htv_ctrl.config import ControllerConfig
     from htv_hw.hal import open_hal
-    from replay.pipeline import Pipeline
-    from replay.recorder import Recorder
-    from replay.ride import RideLoop
+    from replay.vehicle.pipeline import Pipeline
+    from replay.vehicle.recorder import Recorder
+    from replay.vehicle.ride import RideLoop
 
     config = ControllerConfig().with_settings([f"rate_hz={rate_hz}"])
     pipeline = Pipeline(config)
@@ -91,14 +91,14 @@ def _reusable(path: Path, seconds: float, rate_hz: float) -> bool:
 
 
 def time_check(path) -> dict:
-    """Time ``htv replay PATH --check`` — its very job, :func:`replay.batch.replay_log`
+    """Time ``htv replay PATH --check`` — its very job, :func:`replay.offline.batch.replay_log`
     (wall clock; and the CPU time of this process): ``load_s`` (open and
-    :func:`~replay.engine.load_ride`), ``replay_s`` (the pipeline rerun), ``compare_s``,
+    :func:`~replay.offline.engine.load_ride`), ``replay_s`` (the pipeline rerun), ``compare_s``,
     ``check_s`` (all three) and ``check_cpu_s`` [s]; ``cycles``, ``log_duration_s``
     (cycles over the logged rate) [s], ``speedup`` (``log_duration_s`` / ``check_s``),
     ``exact`` and ``mismatches``.  Raises :class:`~htv_ctrl.errors.LogFormatError` for a
     log that cannot be checked (unreadable, or stopping early)."""
-    from replay.batch import ReplayTask, replay_log
+    from replay.offline.batch import ReplayTask, replay_log
 
     cpu0 = time.process_time()
     outcome = replay_log(ReplayTask(str(path), check=True))
@@ -113,10 +113,10 @@ def time_check(path) -> dict:
 
 
 def candidate_throughput(n_candidates: int | None = None, steps: int | None = None) -> dict:
-    """``candidate_steps_per_s`` of :func:`replay.candidates.measure_throughput` (its
+    """``candidate_steps_per_s`` of :func:`replay.offline.candidates.measure_throughput` (its
     defaults unless ``n_candidates`` / ``steps`` are given) with its measurement as
     ``candidates``."""
-    from replay.candidates import measure_throughput
+    from replay.offline.candidates import measure_throughput
 
     options = {key: value for key, value in (("n_candidates", n_candidates), ("steps", steps)) if value is not None}
     measured = measure_throughput(**options)

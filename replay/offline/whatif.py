@@ -4,7 +4,7 @@
 logged :class:`~htv_ctrl.config.ControllerConfig`, each validated by
 :meth:`~htv_ctrl.config.ControllerConfig.with_settings` (an unknown key or a value of the
 wrong sign raises :class:`~htv_ctrl.errors.ConfigError`, one line).  The logged samples
-then go through :func:`replay.engine.replay` with that configuration: open loop, so the
+then go through :func:`replay.offline.engine.replay` with that configuration: open loop, so the
 vehicle's motion is the logged one and only what the pipeline makes of it changes.
 
 :func:`compare_commands` sets the replayed Cθ, Cδ and duties against the logged ones
@@ -13,9 +13,9 @@ vehicle's motion is the logged one and only what the pipeline makes of it change
 unchanged under :data:`ORIGINAL_PREFIX` (``/original/htv/...``, message bytes copied) and
 the replayed measurements, estimate, regulator, command, supervisor and event channels under
 :data:`REPLAYED_PREFIX` (``/replayed/htv/...``, the schemas of
-:mod:`replay.logformat`), with the original and the replayed configuration in its
+:mod:`replay.log.format`), with the original and the replayed configuration in its
 metadata (:data:`META_ORIGINAL_CONFIG`, :data:`META_REPLAYED_CONFIG`, :data:`META_WHATIF`).
-The replayed messages are built from :data:`replay.engine.FIELDS`, whose names are the
+The replayed messages are built from :data:`replay.offline.engine.FIELDS`, whose names are the
 messages' dotted field paths — the layout the engine reads logs by — so the layout is
 not written down a second time here.
 """
@@ -29,9 +29,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from htv_ctrl.errors import ConfigError
-from replay import logformat as lf
-from replay.engine import COMMAND_FIELDS, FIELDS, LoggedRide, ReplayResult, largest_abs_diff
-from replay.logreader import RideLog
+from replay.log import format as lf
+from replay.offline.engine import COMMAND_FIELDS, FIELDS, LoggedRide, ReplayResult, largest_abs_diff
+from replay.log.reader import RideLog
 
 #: topic prefix of the source log's channels in a what-if file
 ORIGINAL_PREFIX = "/original"
@@ -92,7 +92,7 @@ _PLACEMENTS = tuple(_placement(name) for name in FIELDS)
 
 def cycle_messages(result: ReplayResult, k: int) -> dict[str, dict]:
     """{topic: message dict} of the per-cycle channels (/htv/measurements, /htv/estimate,
-    /htv/regulator, /htv/command) of cycle ``k`` of ``result``, in the layout of :mod:`replay.logformat`."""
+    /htv/regulator, /htv/command) of cycle ``k`` of ``result``, in the layout of :mod:`replay.log.format`."""
     messages: dict[str, dict] = {}
     values = result.values
     for name, (topic, path) in zip(FIELDS, _PLACEMENTS):

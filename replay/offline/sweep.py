@@ -1,9 +1,9 @@
 """``htv sweep``: closed-loop simulated rides over a matrix, measured by the simulator's truth.
 
 The matrix is riders (mass × height, or rider files) × scenarios × faults × seeds ×
-controllers (named configurations, :data:`replay.controllers.CONTROLLERS`).  Each ride (:func:`run_ride`) is
-what ``htv ride --fast`` does on the sim backend: the same :func:`~replay.pipeline.ride_pipeline`,
-the same :class:`~replay.ride.RideLoop` (so it ends as a ride ends, with the loop's safe stop),
+controllers (named configurations, :data:`replay.offline.controllers.CONTROLLERS`).  Each ride (:func:`run_ride`) is
+what ``htv ride --fast`` does on the sim backend: the same :func:`~replay.vehicle.excitation.ride_pipeline`,
+the same :class:`~replay.vehicle.ride.RideLoop` (so it ends as a ride ends, with the loop's safe stop),
 the same ``open_hal("sim", …, faults=…)`` — any ``--fault`` spec works — on an unpaced
 :class:`~htv_hw.sim.hal.SimHal`.  Two taps feed the measure: the vehicle's
 :attr:`~htv_hw.sim.vehicle.SimVehicle.on_sample` gives the truth of every simulated sample
@@ -23,9 +23,9 @@ ends on a declared fall (the loop stops at FALLEN, now before the ground), the p
 runs on with the motors as the loop left them, up to :data:`TAIL_S`, so that the ground
 contact is seen.
 
-The rides run on :mod:`replay.batch`'s runners (one process, ``--jobs`` processes, or a
+The rides run on :mod:`replay.offline.batch`'s runners (one process, ``--jobs`` processes, or a
 Dask ``--scheduler``); a ride that raises becomes a row with ``error`` set, never the end of
-the sweep.  :func:`totals` sums the rows; :mod:`replay.sweep_report` writes ``sweep.md``,
+the sweep.  :func:`totals` sums the rows; :mod:`replay.offline.sweep_report` writes ``sweep.md``,
 ``sweep.json`` and two figures.  Definitions of every field: :data:`RESULT_SCHEMA` and
 docs/sweep.md.  A new per-ride figure goes into :func:`measure` (and the schema).
 """
@@ -49,10 +49,11 @@ from htv_hw.sim.drive import BridgeMode
 from htv_hw.sim.faults import parse_faults
 from htv_hw.sim.scenario import scenario_preset
 from htv_hw.sim.vehicle import SampleTruth, SimVehicle
-from replay import batch
-from replay.controllers import controller_config
-from replay.pipeline import Pipeline, PipelineOutput, PipelineState, ride_pipeline
-from replay.ride import RideLoop
+from replay.offline import batch
+from replay.offline.controllers import controller_config
+from replay.vehicle.pipeline import Pipeline, PipelineOutput, PipelineState
+from replay.vehicle.excitation import ride_pipeline
+from replay.vehicle.ride import RideLoop
 
 #: the fault entry of a ride without a fault
 NO_FAULT = "none"
@@ -236,7 +237,7 @@ class RideTrace:
         self.truths.append(sample_truth)
 
     def record_cycle(self, t_ns, sample, out, timing, state, samples_missed=0, *later, **later_named) -> None:
-        """The ride loop's per-cycle call (:meth:`replay.recorder.Recorder.record_cycle`;
+        """The ride loop's per-cycle call (:meth:`replay.vehicle.recorder.Recorder.record_cycle`;
         ``later``, ``later_named``: the loop's further inputs a newer loop may log, not
         measured here)."""
         c = out.cycle
@@ -500,7 +501,7 @@ _IDENTITY = {
     "scenario": {"type": "string", "description": "the scenario preset"},
     "fault": {"type": "string", "description": "the --fault spec of the ride, or none"},
     "seed": {"type": "integer", "description": "the simulated vehicle's seed"},
-    "controller": {"type": "string", "description": "the named configuration (replay.controllers.CONTROLLERS)"},
+    "controller": {"type": "string", "description": "the named configuration (replay.offline.controllers.CONTROLLERS)"},
     "error": {"type": ["string", "null"], "description": "why the ride could not be measured (one line); "
                                                          "null for a ride that ran"},
 }
@@ -686,7 +687,7 @@ def totals(rows: list[dict]) -> dict:
 
 
 def sweep(tasks: list[SweepTask], jobs: int = 1, scheduler: str | None = None, show: bool | None = None) -> dict:
-    """Ride every task (:mod:`replay.batch`'s runners); ``{"rides": [...], "totals": {...}}``
+    """Ride every task (:mod:`replay.offline.batch`'s runners); ``{"rides": [...], "totals": {...}}``
     with ``wall_s``, the whole sweep's wall time, in the totals."""
     started = time.perf_counter()
     rows = batch.run_batch(tasks, jobs, scheduler, show, job=run_ride, label=SWEEP_BAR)

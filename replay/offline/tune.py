@@ -2,7 +2,7 @@
 the vehicle within its safety limits, write the tuned configuration.
 
 What is simulated (docs/tuning.md): each channel's identified linear plant — pitch (5)
-θ̈P = Â43·θP + B̂4·(Cθ + f̄θ), yaw (4) δ̈ = Â66·δ̇ + B̂6·(Cδ + f̄δ) (:meth:`~replay.identify.
+θ̈P = Â43·θP + B̂4·(Cθ + f̄θ), yaw (4) δ̈ = Â66·δ̇ + B̂6·(Cδ + f̄δ) (:meth:`~replay.offline.identify.
 Identification.to_plants`, an unidentified coefficient from the configuration) — under
 the digital adaptive robust regulator (30)–(33) of each candidate, over the
 identification window of the ride, from the logged initial state, regulating to zero
@@ -21,7 +21,7 @@ below ``limits.duty_max``.  Objectives (:data:`OBJECTIVES`), each channel's valu
 divided by the original configuration's so that the original scores 2: ``iae`` ∫|e| dt
 (:func:`htv_ctrl.metrics.iae`), ``effort`` ∫u² dt (:func:`~htv_ctrl.metrics.control_effort`),
 ``mixed`` their mean.  The search is scipy's differential evolution with the whole
-population as the candidate axis of :mod:`replay.candidates`, seeded, the original's
+population as the candidate axis of :mod:`replay.offline.candidates`, seeded, the original's
 parameters in its first population; the original itself is kept when nothing beats it,
 so the result is never worse than the original.
 """
@@ -42,11 +42,11 @@ from htv_ctrl.controller import build_regulator
 from htv_ctrl.errors import ConfigError, HtvError
 from htv_ctrl.metrics import control_effort, iae
 from htv_ctrl.model import PlantChannel
-from replay.candidates import Candidates, ChannelInputs, closed_loop_radius, simulate
-from replay.engine import data_ends, load_ride
-from replay.identify import Identification, RideArrays, identify_log
-from replay.logreader import RideLog
-from replay.progress import bar
+from replay.offline.candidates import Candidates, ChannelInputs, closed_loop_radius, simulate
+from replay.offline.engine import data_ends, load_ride
+from replay.offline.identify import Identification, RideArrays, identify_log
+from replay.log.reader import RideLog
+from replay.offline.progress import bar
 
 OBJECTIVES = ("iae", "effort", "mixed")
 CHANNELS = ("pitch", "yaw")
@@ -143,7 +143,7 @@ def _window(arrays: RideArrays, window: tuple[float, float]) -> np.ndarray:
 
 def channel_inputs(arrays: RideArrays, plants: tuple[PlantChannel, PlantChannel],
                    window: tuple[float, float]) -> tuple[dict[str, ChannelInputs], dict[str, np.ndarray]]:
-    """Each channel's :class:`~replay.candidates.ChannelInputs` from the ride — the
+    """Each channel's :class:`~replay.offline.candidates.ChannelInputs` from the ride — the
     reconstructed disturbance over ``window``, the logged state at its start, r = 0 —
     and the logged x (θ̂P, δ) at the same steps, to compare the model's rerun with."""
     index = _window(arrays, window)
@@ -159,7 +159,7 @@ def channel_inputs(arrays: RideArrays, plants: tuple[PlantChannel, PlantChannel]
 
 @dataclass(frozen=True, eq=False)
 class Evaluation:
-    """Per candidate: each channel's :class:`~replay.candidates.CandidateRun` in ``runs``,
+    """Per candidate: each channel's :class:`~replay.offline.candidates.CandidateRun` in ``runs``,
     ``radius`` {channel: (initial, final)} spectral radii, the peak ``duty`` torque share,
     ``violation`` (0 = within every limit; else the summed relative excess), ``feasible``
     and ``objective``."""
@@ -303,7 +303,7 @@ BOUND_SHARE = 0.01
 class TuneResult:
     """The ``problem``, the ``tuned`` configuration, ``before``/``after`` summaries
     (:func:`summarise`), the search's ``generations`` and ``evaluations``; for a
-    recovered log, where its data ends (``data_ends``, :func:`replay.engine.data_ends`)."""
+    recovered log, where its data ends (``data_ends``, :func:`replay.offline.engine.data_ends`)."""
 
     problem: TuneProblem
     tuned: ControllerConfig
@@ -441,7 +441,7 @@ def tune(problem: TuneProblem, seed: int = 0, maxiter: int = 30, popsize: int = 
 def tune_log(path, objective: str = "iae", seed: int = 0, maxiter: int = 30, popsize: int = 16,
              max_tilt: float | None = None, show_progress: bool | None = None) -> TuneResult:
     """:func:`tune` on a ride log of an identification ride (``htv ride --excite``):
-    identified by :func:`replay.identify.identify_log`, its logged configuration the
+    identified by :func:`replay.offline.identify.identify_log`, its logged configuration the
     original.  ``max_tilt`` [rad] as :meth:`TuneLimits.from_config`."""
     if objective not in OBJECTIVES:
         raise ConfigError(f"unknown objective {objective!r}: expected one of {', '.join(OBJECTIVES)}")

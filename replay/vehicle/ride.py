@@ -40,8 +40,8 @@ from htv_ctrl.errors import ConfigError, DeviceFault, TransportError
 from htv_ctrl.supervisor import Fault, Mode, StopRequest
 from htv_hw.hal import Hal, Sample, Status
 from htv_hw.sequence import SequenceTracker, Step
-from replay.pipeline import Pipeline, PipelineOutput, PipelineState
-from replay.recorder import CycleTiming, Recorder
+from replay.vehicle.pipeline import Pipeline, PipelineOutput, PipelineState
+from replay.vehicle.recorder import CycleTiming, Recorder
 
 DEADLINE_FRACTION = 0.1  # §4.3: control output within 10 % of the sampling interval
 #: how long a controlled stop may take before the loop cuts the motors [s of samples]

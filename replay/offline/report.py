@@ -1,6 +1,6 @@
 """Replay reports: ``htv replay RIDE.mcap [--set …] [--filter …] --report DIR``.
 
-Four runs of one ride log, all open loop on the logged samples (:mod:`replay.whatif`):
+Four runs of one ride log, all open loop on the logged samples (:mod:`replay.offline.whatif`):
 
 * ``original`` — the logged outputs, read from the log;
 * ``replayed`` — the pipeline rerun with the what-if configuration (``--set``/``--filter``);
@@ -39,14 +39,14 @@ import numpy as np
 
 from htv_ctrl.errors import ConfigError
 from htv_ctrl.metrics import control_effort, iae
-from replay import engine
-from replay.engine import LoggedRide, ReplayResult
-from replay.progress import tqdm
-from replay.whatif import config_differences
+from replay.offline import engine
+from replay.offline.engine import LoggedRide, ReplayResult
+from replay.offline.progress import tqdm
+from replay.offline.whatif import config_differences
 
 #: the runs of a report, in table order
 RUN_NAMES: tuple[str, ...] = ("original", "replayed", "lpf", "kalman")
-#: per channel: (the regulated state — regulated to 0 —, its control torque), as :data:`replay.engine.FIELDS`
+#: per channel: (the regulated state — regulated to 0 —, its control torque), as :data:`replay.offline.engine.FIELDS`
 CHANNEL_FIELDS: dict[str, tuple[str, str]] = {"pitch": ("estimate.theta", "c_theta"),
                                               "yaw": ("estimate.delta", "c_delta")}
 #: the duty fields whose largest |value| is reported (the duties handed to the HAL) [1]

@@ -5,11 +5,11 @@ woken by its next sample then waits up to ``sys.getswitchinterval()`` (5 ms) for
 deadlines at 1 kHz.  So the control thread only packs one fixed-layout struct per cycle
 (plain floats and ints; a simulated ride adds one per sample for ``/htv/truth``,
 :meth:`Recorder.record_truth`) straight into a shared-memory ring of fixed-size slots
-(:class:`replay.ring.SlotRing`: lock-free, one producer and one consumer, no system call
+(:class:`replay.vehicle.ring.SlotRing`: lock-free, one producer and one consumer, no system call
 and no allocation per record).  The ring holds :data:`DEFAULT_QUEUE_SIZE` cycles — two
 minutes at 1 kHz — so a writer starved of CPU time for a minute loses nothing.  A child
 process (``python -c`` running :func:`serve_writer`) takes the records out of the ring,
-builds the JSON messages of :mod:`replay.logformat` and writes the MCAP file with the
+builds the JSON messages of :mod:`replay.log.format` and writes the MCAP file with the
 ``mcap`` package.  The control thread never waits.  The parent process runs no extra thread.
 
 When the ring fills anyway.  Records are replay inputs or diagnostics.  Diagnostics are
@@ -33,7 +33,7 @@ ride process dies, the writer sees its stdin close, takes what the ring holds an
 finishes the file normally: every record the ride process had handed over is in it.  The
 writer ignores SIGINT and SIGTERM, so Ctrl-C reaches the ride process, which stops the
 motors and then closes the recorder.  The bytes on disk are always a prefix of the log,
-so :mod:`replay.recover` can rebuild any crashed file.
+so :mod:`replay.log.recover` can rebuild any crashed file.
 
 Write errors (disk full, EIO) are counted in the writer, raised as an event in the log,
 reported back over the writer's stdout and exposed as :attr:`Recorder.errors` and
@@ -59,13 +59,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 from htv_ctrl.errors import ConfigError, LogFormatError
-from replay import logformat as lf
-from replay.ring import SlotRing, slots_for
+from replay.log import format as lf
+from replay.vehicle.ring import SlotRing, slots_for
 
 if TYPE_CHECKING:  # the writer process imports this module: keep it light
     from htv_hw.hal import Sample
     from htv_hw.sim.vehicle import SampleTruth
-    from replay.pipeline import PipelineOutput, PipelineState
+    from replay.vehicle.pipeline import PipelineOutput, PipelineState
 
 #: the writer closes its chunk and writes to the OS at least this often [s]
 FLUSH_INTERVAL_S = 0.25
@@ -269,7 +269,7 @@ class Recorder:
             self._proc = subprocess.Popen(
                 # -P: the working directory does not go first on sys.path, so the writer imports
                 # this checkout's code (PYTHONPATH), not a replay/ package where the ride was started
-                [sys.executable, "-P", "-c", "import sys; from replay.recorder import serve_writer; "
+                [sys.executable, "-P", "-c", "import sys; from replay.vehicle.recorder import serve_writer; "
                  "sys.exit(serve_writer(int(sys.argv[1]), sys.argv[2] == 'background', int(sys.argv[3]), "
                  "int(sys.argv[4])))", str(fd), "background" if background else "normal",
                  str(self._ring.fd), str(slots)],
@@ -387,7 +387,7 @@ class Recorder:
         self._ring.publish()
 
     def record_event(self, t_ns: int, level: int, message: str, name: str, file: str = "", line: int = 0) -> None:
-        """Record an event (Foxglove Log panel): ``level`` a :class:`~replay.logformat.LogLevel`
+        """Record an event (Foxglove Log panel): ``level`` a :class:`~replay.log.format.LogLevel`
         (0–5), ``name`` the component that raised it (those of :data:`DIAGNOSTIC_SOURCES`
         make it a diagnostic), optionally the source ``file`` and ``line``; at ``t_ns``
         [ns].  Never blocks; a level outside 0–5 raises
@@ -639,7 +639,7 @@ class _FileSink:
 
 def _cycle_messages(r) -> tuple:
     """The channel messages of one cycle record, as (topic, message dict) pairs; the
-    sample's with its checksum (:func:`replay.logformat.sample_checksum`)."""
+    sample's with its checksum (:func:`replay.log.format.sample_checksum`)."""
     sample = {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
               "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
               "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped}
@@ -821,7 +821,7 @@ def _write_status(line: bytes) -> None:
 
 def serve_writer(fd: int, background: bool, ring_fd: int, ring_slots: int) -> int:
     """The writer process: setup from stdin, then the records of the ring (the shared
-    file ``ring_fd`` of ``ring_slots`` slots, :class:`replay.ring.SlotRing`) until stdin
+    file ``ring_fd`` of ``ring_slots`` slots, :class:`replay.vehicle.ring.SlotRing`) until stdin
     closes, the MCAP file into ``fd``, status lines on stdout; ``background``: run as
     SCHED_IDLE (see :class:`Recorder`).  Returns the exit status."""
     for name in ("SIGINT", "SIGTERM", "SIGXFSZ"):

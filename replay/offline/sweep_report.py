@@ -1,4 +1,4 @@
-"""The report of an ``htv sweep`` (:mod:`replay.sweep`): ``sweep.md``, ``sweep.json`` and two figures.
+"""The report of an ``htv sweep`` (:mod:`replay.offline.sweep`): ``sweep.md``, ``sweep.json`` and two figures.
 
 ``sweep.md`` holds the totals, a table per fault and per controller, the rider-to-rider
 spread beside the closed-loop ωn/ξ deviations (a row per scenario × height, the
@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from htv_ctrl.errors import ConfigError
-from replay.sweep import CUT_SPEED_MPS, DEVIATIONS
+from replay.offline.sweep import CUT_SPEED_MPS, DEVIATIONS
 
 REPORT_FILES = ("sweep.md", "sweep.json", "iae.png", "faults.png")
 

@@ -1,4 +1,6 @@
-"""Plant identification from ride data, and the closed-loop what-if on the identified plant.
+"""Plant identification from ride data (the excitation that makes it possible is
+:mod:`replay.vehicle.excitation`; the closed-loop what-if on the identified plant is
+:mod:`replay.offline.simulated`).
 
 What is estimated (docs/identification.md derives every step and gives the measured
 accuracy):
@@ -30,14 +32,11 @@ the overlapping windows and the sensors' lags correlate the residuals; each coef
 reports the effective sample size its interval corresponds to.
 
 In closed loop the rider's lean — the excitation of an ordinary ride — is not measured
-and enters exactly like the plant's own terms.  :class:`Excitation` adds a small known
-band-limited torque to the commands (:class:`ExcitedPipeline`) while the rider holds
+and enters exactly like the plant's own terms.  :class:`~replay.vehicle.excitation.Excitation` adds a small
+known band-limited torque to the commands (:class:`~replay.vehicle.excitation.ExcitedPipeline`) while the rider holds
 still; that makes A43, B4 and B6 identifiable.  A66 is not: the motors' back-EMF damps
 yaw a hundred times more than the friction A66 stands for.
 
-The what-if (:func:`what_if`) runs the full simulator — nonlinear plant, drive, sensors —
-with its rider fitted so that the simulator's linearisation equals the identified plant
-(:func:`rider_for`); :func:`what_if_change` rides it before and after a configuration change.
 From a ride log (``htv ride --excite``, ``htv identify``): :func:`identify_log`, its
 arrays :meth:`RideArrays.from_log`, the excitation from the log's ``htv.excitation`` record.
 """
@@ -45,39 +44,24 @@ arrays :meth:`RideArrays.from_log`, the excitation from the log's ``htv.excitati
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import ClassVar, Sequence
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
-import scipy.optimize
 import scipy.signal
 import scipy.stats
 from scipy.interpolate import BSpline
 
-from htv_ctrl import configio
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError, HtvError
-from htv_ctrl.metrics import control_effort, iae
-from htv_ctrl.model import G, Chassis, PlantChannel, Rider, linearise, rider_preset, vehicle_params
-from htv_ctrl.supervisor import Mode
+from htv_ctrl.model import G, Chassis, PlantChannel
 from htv_hw.devices import DeviceSet
-from htv_hw.hal import Sample
-from htv_hw.sim.hal import SimHal
-from htv_hw.sim.scenario import Scenario
 from htv_hw.sim.sensors import SensorModel
-from htv_hw.sim.vehicle import SimVehicle
-from replay.pipeline import Pipeline, PipelineOutput, PipelineState, ride_pipeline
-from replay.ride import ride as run_ride
-from replay.whatif import config_differences
+from replay.vehicle.pipeline import Pipeline, PipelineOutput
 
 #: a coefficient counts as identified when the half-width of its 95 % interval is below
 #: this fraction of |estimate| (:attr:`ChannelFit.identified`)
 IDENTIFIED_PRECISION = 0.25
-#: the supervisor's threshold on the Kalman NIS during an identification ride: the
-#: excitation accelerates the vehicle without the filter's acceleration compensation
-#: knowing, so the tilt sensor disagrees with the gyro (NIS up to ≈ 0.75 at the default
-#: excitation, against the default threshold 0.5); a failed gyro drives the NIS far higher
-IDENTIFICATION_NIS_THRESHOLD = 2.0
 #: sample intervals further than this fraction from 1/rate are gaps (lost frames)
 _GAP_TOLERANCE = 0.01
 
@@ -138,7 +122,7 @@ class RideArrays:
     @classmethod
     def from_outputs(cls, times_ns: Sequence[int], outputs: Sequence[PipelineOutput], rate_hz: float) -> "RideArrays":
         """From what the ride loop's ``on_cycle(t_ns, out)`` sees, cycle by cycle: the
-        sample times [ns] and each cycle's :class:`~replay.pipeline.PipelineOutput`."""
+        sample times [ns] and each cycle's :class:`~replay.vehicle.pipeline.PipelineOutput`."""
         if len(times_ns) != len(outputs):
             raise IdentificationError(f"{len(times_ns)} sample times for {len(outputs)} pipeline outputs")
         if not outputs:
@@ -152,11 +136,11 @@ class RideArrays:
 
     @classmethod
     def from_log(cls, ride) -> "RideArrays":
-        """From a loaded ride log (:class:`replay.engine.LoggedRide`), exactly what
+        """From a loaded ride log (:class:`replay.offline.engine.LoggedRide`), exactly what
         :meth:`from_outputs` would have had during the ride: the logged estimates and
         commands (``/htv/estimate``, ``/htv/command`` — the duties handed to the HAL, an
         excitation included), and the measurements converted from the logged raw samples
-        by the logged devices' adapters (:meth:`replay.pipeline.Pipeline.measurements`)."""
+        by the logged devices' adapters (:meth:`replay.vehicle.pipeline.Pipeline.measurements`)."""
         if not ride.samples:
             raise IdentificationError(f"ride log {ride.path} has no cycles")
         pipeline = Pipeline(ride.config, ride.devices)
@@ -221,131 +205,6 @@ class KnownParameters:
     def emf_torque(self) -> float:
         """C_stall/ω_nl [N·m·s/rad]: the back-EMF's torque per rad/s of relative wheel speed."""
         return self.stall_torque / self.no_load_speed
-
-
-# -- the excitation -------------------------------------------------------------------------
-@dataclass(frozen=True, slots=True)
-class Excitation:
-    """A known band-limited torque added to the commands for identification.
-
-    Gaussian noise from ``seed`` through a second-order Butterworth band-pass ``band_hz``
-    (low, high) [Hz], scaled to ``pitch_torque_rms`` on Cθ and ``yaw_torque_rms`` on Cδ
-    [N·m], on from ``start_s`` to ``stop_s`` [s of ride time] with raised-cosine ramps of
-    ``ramp_s`` [s].  The defaults (docs/identification.md): 6 and 3 N·m rms at
-    0.3–4 Hz, about the regulators' own torques in steady riding; A43 needs the low
-    frequencies.  It waits 8 s for the vehicle to set off (excited from rest, it can
-    topple) and stops at 39.5 s, before the lean-and-turn scenario's stop."""
-
-    SECTION: ClassVar[str] = "excitation"
-
-    pitch_torque_rms: float = field(default=6.0, metadata={"min": 0.0, "unit": "N·m", "doc": "rms torque on Cθ"})
-    yaw_torque_rms: float = field(default=3.0, metadata={"min": 0.0, "unit": "N·m", "doc": "rms torque on Cδ"})
-    band_hz: tuple[float, float] = field(default=(0.3, 4.0), metadata={"unit": "Hz", "doc": "band-pass (low, high)"})
-    start_s: float = field(default=8.0, metadata={"min": 0.0, "unit": "s", "doc": "on from (ride time)"})
-    stop_s: float = field(default=39.5, metadata={"unit": "s", "doc": "off at (ride time)"})
-    ramp_s: float = field(default=0.5, metadata={"min": 0.0, "unit": "s", "doc": "raised-cosine ramp at each end"})
-    seed: int = field(default=0, metadata={"doc": "seed of the Gaussian noise"})
-
-    def __post_init__(self) -> None:
-        configio.validate(self, f"{self.SECTION}.")
-
-    def check(self, path: str) -> None:
-        """The band is 0 < low < high, and the excitation outlasts its two ramps."""
-        low, high = self.band_hz
-        if not 0 < low < high:
-            raise ConfigError(f"{path}.band_hz must satisfy 0 < low < high, got {self.band_hz}")
-        if not self.stop_s - self.start_s > 2.0 * self.ramp_s:
-            raise ConfigError(f"{path} must run longer than its two ramps, got {self.start_s:g}..{self.stop_s:g} s "
-                              f"with ramp_s {self.ramp_s:g}")
-
-    def to_dict(self) -> dict:
-        """Plain JSON data (the ride log's ``htv.excitation`` record); :meth:`from_dict` reverses it."""
-        return {**asdict(self), "band_hz": list(self.band_hz)}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "Excitation":
-        """From :meth:`to_dict`'s form (missing keys take the defaults); ConfigError naming
-        the key for an unknown key or a bad value (:func:`htv_ctrl.configio.from_dict`)."""
-        return configio.from_dict(cls, data, f"{cls.SECTION}.")
-
-    @property
-    def window(self) -> tuple[float, float]:
-        """(start_s, stop_s): the time window to identify from [s of ride time]."""
-        return self.start_s, self.stop_s
-
-    def torques(self, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
-        """(e_θ, e_δ) [N·m] for cycles 0 … ⌈stop_s·rate⌉ at ``rate_hz`` [Hz] (zero after)."""
-        if not 2.0 * self.band_hz[1] < rate_hz:
-            raise ConfigError(f"excitation band up to {self.band_hz[1]:g} Hz is above the Nyquist frequency "
-                              f"of {rate_hz / 2:g} Hz (half the {rate_hz:g} Hz control rate)")
-        n = int(math.ceil(self.stop_s * rate_hz)) + 1
-        t = np.arange(n) / rate_hz
-        active = (t >= self.start_s) & (t <= self.stop_s)
-        if self.ramp_s > 0:
-            ramp = np.clip(np.minimum(t - self.start_s, self.stop_s - t) / self.ramp_s, 0.0, 1.0)
-            envelope = 0.5 - 0.5 * np.cos(np.pi * ramp)
-        else:
-            envelope = active.astype(float)
-        sos = scipy.signal.butter(2, self.band_hz, btype="bandpass", fs=rate_hz, output="sos")
-        rng = np.random.default_rng(self.seed)
-        out = []
-        for rms in (self.pitch_torque_rms, self.yaw_torque_rms):
-            noise = scipy.signal.sosfilt(sos, rng.standard_normal(n))
-            out.append(noise * (rms / np.sqrt(np.mean(noise[active] ** 2))) * envelope)
-        return out[0], out[1]
-
-
-def identification_config(config: ControllerConfig) -> ControllerConfig:
-    """``config`` for a ride with an :class:`Excitation`: the supervisor's gyro/tilt
-    disagreement threshold raised to :data:`IDENTIFICATION_NIS_THRESHOLD` (never lowered)."""
-    threshold = max(config.supervisor.nis_threshold, IDENTIFICATION_NIS_THRESHOLD)
-    return config.with_settings([f"supervisor.nis_threshold={threshold!r}"])
-
-
-class ExcitedPipeline:
-    """The pipeline of ``config`` (:func:`identification_config`) and ``devices``, its
-    commands carrying ``excitation``.
-
-    While the supervisor is in normal riding (``RUNNING``; any intervention stops it),
-    each cycle's H-bridge command gets the duties of the excitation torques,
-    Δd_L = (e_θ + e_δ)/(2·C_stall), Δd_R = (e_θ − e_δ)/(2·C_stall), limited to the
-    bridges' ±max_duty like every duty.  The controller does not see them: they are a
-    known input beside its own, recorded in the command (and so in a ride log); such a
-    log does not rerun bit for bit through a plain pipeline.  Pure, like the pipeline:
-    the cycle's excitation is looked up by the controller's cycle count."""
-
-    def __init__(self, config: ControllerConfig, excitation: Excitation, devices: DeviceSet = DeviceSet()) -> None:
-        if not config.drive.stall_torque > 0:
-            raise ConfigError("an excited ride needs drive.stall_torque > 0 to turn torque into duty")
-        self.pipeline = Pipeline(identification_config(config), devices)
-        self.config = self.pipeline.config
-        self.devices = devices
-        self.excitation = excitation
-        e_theta, e_delta = excitation.torques(config.rate_hz)
-        scale = 0.5 / config.drive.stall_torque
-        self._left = ((e_theta + e_delta) * scale).tolist()
-        self._right = ((e_theta - e_delta) * scale).tolist()
-        self._limit = devices.hbridge.max_duty
-
-    def initial_state(self, first: Sample | None = None) -> PipelineState:
-        """The pipeline's state before the first cycle."""
-        return self.pipeline.initial_state(first)
-
-    def output(self, state: PipelineState, sample: Sample, samples_missed: int = 0, late_periods: int = 0,
-               stop_request: int = 0) -> PipelineOutput:
-        """The pipeline's output (Steps 1–4), the excitation added to the command's duties [1]."""
-        out = self.pipeline.output(state, sample, samples_missed, late_periods, stop_request)
-        k = state.controller.cycle
-        if k >= len(self._left) or out.decision.mode != Mode.RUNNING:
-            return out
-        cmd, limit = out.command, self._limit
-        left = max(-limit, min(limit, cmd.duty_left + self._left[k]))
-        right = max(-limit, min(limit, cmd.duty_right + self._right[k]))
-        return out._replace(command=cmd._replace(duty_left=left, duty_right=right))
-
-    def advance(self, state: PipelineState, out: PipelineOutput) -> PipelineState:
-        """The pipeline's Step 5."""
-        return self.pipeline.advance(state, out)
 
 
 # -- the results ----------------------------------------------------------------------------
@@ -647,7 +506,7 @@ def identify(ride: RideArrays, known: KnownParameters | None = None, window: tup
 
     ``known`` the drive and sensor constants (default: the default configuration's);
     ``window`` (start, end) [s of ride time] to use (default: the whole ride) — the time
-    the excitation ran while the rider held still, :attr:`Excitation.window`;
+    the excitation ran while the rider held still, :attr:`~replay.vehicle.excitation.Excitation.window`;
     ``window_samples`` the kernel's full width 2·half [samples, even]; ``disturbance_knot_s``
     the spline's knot spacing [s]; ``min_wheel_speed`` [m/s]: only cycles where both
     wheel speed commands exceed it are used — at rest the Coulomb friction holds the
@@ -682,9 +541,9 @@ def identify(ride: RideArrays, known: KnownParameters | None = None, window: tup
 
 def identify_log(ride, known: KnownParameters | None = None, window: tuple[float, float] | None = None,
                  **settings) -> Identification:
-    """:func:`identify` on a loaded ride log (:class:`replay.engine.LoggedRide`,
+    """:func:`identify` on a loaded ride log (:class:`replay.offline.engine.LoggedRide`,
     :meth:`RideArrays.from_log`) of an identification ride: one recorded with an
-    :class:`Excitation` (``htv ride --excite``, the log's ``htv.excitation`` record).
+    :class:`~replay.vehicle.excitation.Excitation` (``htv ride --excite``, the log's ``htv.excitation`` record).
 
     ``known`` defaults to the logged configuration's drive and the logged devices' gyro
     (:meth:`KnownParameters.from_config`); ``window`` [s of ride time] to the
@@ -740,134 +599,3 @@ def fit_figure(identification: Identification, ride: RideArrays, path) -> None:
         res.set_ylabel("rad/s²")
     axes[-1].set_xlabel("ride time [s]")
     fig.savefig(path, format="png", dpi=90)
-
-
-# -- simulated rides and the what-if --------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class SimTruth:
-    """The simulator's true state per cycle: ``t`` [s of simulated time], chassis
-    ``pitch`` θ [rad], ``speed`` v [m/s], ``yaw_error`` δ − δ_ref [rad], rider ``lean``
-    λ [rad]."""
-
-    t: np.ndarray
-    pitch: np.ndarray
-    speed: np.ndarray
-    yaw_error: np.ndarray
-    lean: np.ndarray
-
-
-@dataclass(frozen=True, eq=False)
-class SimulatedRide:
-    """A ride on the simulator: the controller's view (``arrays``), the ``truth`` and the
-    ride loop's ``summary``."""
-
-    arrays: RideArrays
-    truth: SimTruth
-    summary: dict
-
-
-def simulate_ride(config: ControllerConfig, rider: str | Rider = "85", scenario: str | Scenario = "lean-and-turn",
-                  duration_s: float | None = None, seed: int = 0, excitation: Excitation | None = None,
-                  chassis: Chassis = Chassis()) -> SimulatedRide:
-    """Ride the simulated vehicle (``rider`` on ``chassis``, ``scenario``, noise ``seed``)
-    closed-loop with ``config`` for ``duration_s`` [s] (default: the scenario's); with
-    ``excitation`` the ride is an identification ride (:class:`ExcitedPipeline`)."""
-    vehicle = SimVehicle(rider=rider, scenario=scenario, seed=seed, rate_hz=config.rate_hz, chassis=chassis)
-    duration_s = vehicle.scenario.duration_s if duration_s is None else duration_s
-    loop = ride_pipeline(config, excitation)
-    times, outputs, truth = [], [], []
-
-    def record(t_ns: int, out: PipelineOutput) -> None:
-        s = vehicle.state()
-        times.append(t_ns)
-        outputs.append(out)
-        truth.append((s.t, s.pitch, s.speed, s.yaw - s.yaw_ref, s.lean))
-
-    summary = run_ride(SimHal(vehicle), loop, duration_s, record, stop_timeout_s=0.0)  # a measurement: no stop
-    if not outputs:
-        raise IdentificationError("the simulated ride produced no cycles")
-    return SimulatedRide(RideArrays.from_outputs(times, outputs, config.rate_hz),
-                         SimTruth(*np.array(truth, dtype=float).T), summary)
-
-
-def rider_for(identification: Identification, chassis: Chassis = Chassis(), tolerance: float = 1e-3) -> Rider:
-    """The rider on ``chassis`` — mass, height and yaw radius of gyration fitted, the
-    pitch radius of gyration nominal — whose exact linearisation (:func:`~htv_ctrl.model.
-    linearise`) has the identified A43, B4 and B6, each within ``tolerance`` (relative).
-    A66 follows from the chassis' friction and the fitted yaw inertia.  IdentificationError
-    when no rider of 20–200 kg and 1.0–2.3 m gives the plant."""
-    target = np.array([identification.a43, identification.b4, identification.b6])
-    if not (target[0] > 0 and target[1] < 0 and target[2] > 0):
-        raise IdentificationError(f"no rider gives A43 = {target[0]:.4g}, B4 = {target[1]:.4g}, "
-                                  f"B6 = {target[2]:.4g} (a rider needs A43 > 0, B4 < 0, B6 > 0)")
-    nominal = rider_preset("85")
-
-    def rider(p: np.ndarray) -> Rider:
-        return Rider(float(p[0]), float(p[1]), pitch_gyration=nominal.pitch_gyration, yaw_gyration=float(p[2]))
-
-    def mismatch(p: np.ndarray) -> np.ndarray:
-        model = linearise(vehicle_params(rider(p), chassis))
-        return np.array([model.pitch.a_pos, model.pitch.b, model.yaw.b]) / target - 1.0
-
-    fit = scipy.optimize.least_squares(mismatch, [nominal.mass, nominal.height, nominal.yaw_gyration],
-                                       bounds=([20.0, 1.0, 1e-3], [200.0, 2.3, 0.5]), x_scale=[10.0, 0.1, 0.01])
-    worst = float(np.max(np.abs(fit.fun)))
-    if worst > tolerance:
-        raise IdentificationError(f"no rider of 20-200 kg and 1.0-2.3 m on this chassis gives A43 = {target[0]:.4g}, "
-                                  f"B4 = {target[1]:.4g}, B6 = {target[2]:.4g} (the closest misses by "
-                                  f"{100.0 * worst:.1f} %): the simulator cannot represent this plant")
-    best = rider(fit.x)
-    return replace(best, name=f"identified ({best.mass:.1f} kg, {best.height:.2f} m)")
-
-
-@dataclass(frozen=True, eq=False)
-class WhatIf:
-    """A closed-loop rerun on the identified plant: the ``rider`` fitted to it, the
-    simulated ``ride``, and ``metrics`` (:mod:`htv_ctrl.metrics`): ``pitch_iae`` ∫|θ| dt and
-    ``yaw_iae`` ∫|δ − δ_ref| dt [rad·s], ``pitch_effort`` ∫Cθ² dt and ``yaw_effort``
-    ∫Cδ² dt [N²·m²·s], ``max_abs_pitch_deg`` [°], the ride's ``faults`` (a fall ends it) and
-    the supervisor's ``final_mode``."""
-
-    rider: Rider
-    ride: SimulatedRide
-    metrics: dict
-
-
-def what_if(identification: Identification, config: ControllerConfig, duration_s: float,
-            scenario: str | Scenario = "lean-and-turn", seed: int = 0, chassis: Chassis = Chassis()) -> WhatIf:
-    """How the vehicle would have moved with ``config``: the full simulator with its rider
-    fitted to the identified plant (:func:`rider_for`) riding ``scenario`` for
-    ``duration_s`` [s], sensor noise ``seed``.  The rider's inputs (lean, handlebar) come
-    from the scenario: a log does not hold them."""
-    rider = rider_for(identification, chassis)
-    sim = simulate_ride(config, rider, scenario, duration_s, seed, chassis=chassis)
-    t, truth, arrays = sim.truth.t, sim.truth, sim.arrays
-    metrics = {
-        "pitch_iae": iae(t, truth.pitch),
-        "yaw_iae": iae(t, truth.yaw_error),
-        "pitch_effort": control_effort(t, arrays.c_theta),
-        "yaw_effort": control_effort(t, arrays.c_delta),
-        "max_abs_pitch_deg": float(np.degrees(np.max(np.abs(truth.pitch)))),
-        "faults": list(sim.summary["faults"]),
-        "final_mode": sim.summary["final_mode"],
-    }
-    return WhatIf(rider, sim, metrics)
-
-
-def what_if_change(identification: Identification, original: ControllerConfig, changed: ControllerConfig,
-                   duration_s: float, scenario: str | Scenario = "lean-and-turn", seed: int = 0) -> dict:
-    """Before and after a configuration change, closed loop on the identified plant:
-    :func:`what_if` with ``original`` and with ``changed`` (same rider, scenario, noise
-    ``seed``, ``duration_s`` [s]).  Plain data: the fitted ``rider`` (mass [kg], height
-    [m], yaw radius of gyration as a fraction of the height), the ``changed`` keys {dotted key: [original,
-    changed]}, and the ``before`` and ``after`` metrics of :class:`WhatIf`."""
-    if not (math.isfinite(duration_s) and duration_s > 0):
-        raise ConfigError(f"what-if duration must be > 0 s, got {duration_s}")
-    before = what_if(identification, original, duration_s, scenario, seed)
-    after = what_if(identification, changed, duration_s, scenario, seed)
-    rider = before.rider
-    return {"rider": {"name": rider.name, "mass_kg": rider.mass, "height_m": rider.height,
-                      "yaw_gyration": rider.yaw_gyration},
-            "changed": {key: list(pair) for key, pair in config_differences(original, changed).items()},
-            "duration_s": duration_s, "scenario": scenario if isinstance(scenario, str) else scenario.name,
-            "seed": seed, "before": before.metrics, "after": after.metrics}

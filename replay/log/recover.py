@@ -1,9 +1,9 @@
 """Rebuild a crashed or damaged ride log into a complete, indexed one (``htv log recover``).
 
-Every message :class:`~replay.logreader.RideLog` can read is copied byte for byte, with
+Every message :class:`~replay.log.reader.RideLog` can read is copied byte for byte, with
 its log time, publish time and sequence number, together with every schema, channel and
 metadata record, into a new MCAP file written by the ``mcap`` package's writer (zstd
-chunks, the indexes of :data:`replay.logformat.INDEX_TYPES`, statistics, summary).  The
+chunks, the indexes of :data:`replay.log.format.INDEX_TYPES`, statistics, summary).  The
 read does not stop at damage: it carries on at the next chunk that passes its CRC, so
 every intact chunk before and after a damaged region is kept.  A metadata record
 :data:`META_RECOVERY` says where the source first stopped being readable, and one record
@@ -23,8 +23,8 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from htv_ctrl.errors import ConfigError, LogFormatError
-from replay import logformat as lf
-from replay.logreader import RideLog, Truncation
+from replay.log import format as lf
+from replay.log.reader import RideLog, Truncation
 
 #: the metadata record a recovered file carries: source, messages, stopped_at, gaps (their number)
 META_RECOVERY = "htv.recovery"

@@ -4,7 +4,7 @@
 the data, and a crashed (non-indexed) one by one pass over its records with the mcap
 package's stream reader, up to the first record it cannot read.  Messages are read the
 same way for both: in file order (the order the recorder got them), decoded with
-:func:`replay.logformat.decode_message`, so floats are exactly the recorded ones.
+:func:`replay.log.format.decode_message`, so floats are exactly the recorded ones.
 :meth:`RideLog.read_channels` reads whole channels in one pass into lists, undecoded —
 what a replay reads, without building a record per message.
 
@@ -37,7 +37,7 @@ from mcap.stream_reader import StreamReader
 
 from htv_ctrl.errors import LogFormatError
 from htv_hw.sequence import SequenceTracker
-from replay import logformat as lf
+from replay.log import format as lf
 
 _MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE, _SCHEMA, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.SCHEMA), int(Opcode.CHANNEL)
@@ -434,7 +434,7 @@ class RideLog:
     ``devices`` (DeviceSet.to_dict() form); ``scenario`` (the caller's description);
     ``recorder`` (the recorder's closing record: drops, write_errors, messages, ending;
     None when it never closed); ``start_utc`` (the recording start, ISO 8601 UTC; None
-    for a log without :data:`~replay.logformat.META_CLOCK`) and ``log_time_offset_ns``
+    for a log without :data:`~replay.log.format.META_CLOCK`) and ``log_time_offset_ns``
     (log time − microcontroller timestamp [ns]; 0 without it: log time is then the
     microcontroller clock); ``metadata`` (every metadata record by name);
     ``channels`` (topic → :class:`ChannelInfo`); ``counts`` (topic → messages);

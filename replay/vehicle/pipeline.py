@@ -126,7 +126,7 @@ class Pipeline:
         replay counts the same); from ``supervisor.stream_lost_periods`` on, the
         supervisor's STREAM_LOST gives zero duty with brake in this same call.  While no
         sample arrives at all the loop itself holds the motors at zero with brake
-        (:meth:`replay.ride.RideLoop._await_sample`).  ``late_periods`` and
+        (:meth:`replay.vehicle.ride.RideLoop._await_sample`).  ``late_periods`` and
         ``stop_request`` are the loop's other inputs (:class:`~htv_ctrl.supervisor.SupervisorInputs`);
         the sample's status bits reach the supervisor as ``device_status``."""
         readings = self.readings(sample)
@@ -145,13 +145,3 @@ class Pipeline:
         carried states."""
         return PipelineState(self.controller.advance(state.controller, out.cycle, out.decision.engaged),
                              out.supervisor_state, out.bridge_state)
-
-
-def ride_pipeline(config: ControllerConfig, excitation=None, devices: DeviceSet = DeviceSet()):
-    """The pipeline a ride runs: :class:`Pipeline`, or, with an ``excitation`` (an
-    identification ride), :class:`~replay.identify.ExcitedPipeline` carrying it."""
-    if excitation is None:
-        return Pipeline(config, devices)
-    from replay.identify import ExcitedPipeline  # imported here: identify builds on this module
-
-    return ExcitedPipeline(config, excitation, devices)

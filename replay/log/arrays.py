@@ -4,7 +4,7 @@ array, one element per message in file order (docs/python-api.md).
 Columns.  First ``log_time_ns`` (int64): the MCAP log time [ns] — the wall clock since
 1970 in logs with an ``htv.clock`` record, the microcontroller clock in older ones
 (``RideLog.log_time_offset_ns`` is the difference).  Then every leaf of the channel's
-JSON Schema (:data:`replay.logformat.CHANNELS`), in schema order, nested objects
+JSON Schema (:data:`replay.log.format.CHANNELS`), in schema order, nested objects
 flattened with dots — ``pitch.kp_hat``, ``gyro.value``, ``timestamp.sec``: the paths the
 log's ``nonfinite`` lists and the replay engine's field names use.  Dtypes by schema
 type: number → float64 (non-finite values as recorded: NaN, ±inf), integer (and the
@@ -25,13 +25,13 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from htv_ctrl.errors import LogFormatError
-from replay import logformat as lf
-from replay.logreader import RideLog, Truncation
+from replay.log import format as lf
+from replay.log.reader import RideLog, Truncation
 
 if TYPE_CHECKING:
     import pandas
@@ -101,7 +101,7 @@ def _array(path: Path, topic: str, log_times: list[int], messages: list[dict]) -
 class RideArrays(Mapping[str, np.ndarray]):
     """The topics of a ride log as numpy structured arrays: ``arrays[topic]`` (a
     :class:`~collections.abc.Mapping` from topic to array, in the log's channel order);
-    :attr:`log` is the :class:`~replay.logreader.RideLog` read (metadata, configuration,
+    :attr:`log` is the :class:`~replay.log.reader.RideLog` read (metadata, configuration,
     message counts, ``log_time_offset_ns``); :attr:`truncated_at` says where a damaged
     log stopped being readable (None when it was read whole)."""
 
@@ -120,7 +120,7 @@ class RideArrays(Mapping[str, np.ndarray]):
 
     @property
     def truncated_at(self) -> Truncation | None:
-        """Where the log stops being readable (:class:`~replay.logreader.Truncation`), or None."""
+        """Where the log stops being readable (:class:`~replay.log.reader.Truncation`), or None."""
         return self.log.truncated_at
 
     def frame(self, topic: str) -> "pandas.DataFrame":
@@ -141,7 +141,7 @@ class RideArrays(Mapping[str, np.ndarray]):
 
 def load(path: str | Path, topics: str | Iterable[str] | None = None) -> RideArrays:
     """The ride log at ``path`` as arrays (:class:`RideArrays`; columns and dtypes in the
-    module docstring): every channel the log format defines (:data:`replay.logformat.CHANNELS`),
+    module docstring): every channel the log format defines (:data:`replay.log.format.CHANNELS`),
     or only ``topics`` (one topic name or several) — read by the log's message indexes,
     so only those channels' messages are read and decoded.
 

@@ -10,7 +10,7 @@ Three studies, each on the channel plants (5) and (4):
 * **fixed** (Figs 9, 10) — the same runs with the fixed-gain twin: poles placed at the
   same ωn, ξ on the same nominal plant, no adaptation, no robust term (Table 2's units
   admit no LQR by a real drive's torque limit: its B4 needs gains of 10⁴ N·m/rad);
-* **riders** (Figs 14, 15) — the named configurations of :mod:`replay.controllers`:
+* **riders** (Figs 14, 15) — the named configurations of :mod:`replay.offline.controllers`:
   ``paper`` (the experiments' law: γ1 = −4.3, γ3 = 2.34, ωn1 = 5, ωn2 = 10, ξ = 0.707),
   its twin ``fixed`` and the LQR baseline ``lqr``, each built as the controller builds it
   (:func:`~htv_ctrl.controller.build_regulator`) for the nominal 85 kg vehicle, in the
@@ -42,7 +42,7 @@ from htv_ctrl.controller import build_regulator
 from htv_ctrl.metrics import response_metrics
 from htv_ctrl.model import (RIDERS, TABLE2_PITCH, TABLE2_YAW, PlantChannel, linearise, printed_linearisation,
                             vehicle_params)
-from replay.controllers import controller_config
+from replay.offline.controllers import controller_config
 
 EXPERIMENT_PERIOD_S = 0.005  # 200 Hz: the paper leaves T open (paper-notes.md)
 PITCH_STEP = 0.05            # tilt command [rad] (≈ 2.9°), Fig 8
@@ -76,7 +76,7 @@ def rider_plants(rider: str, printed: bool = True) -> tuple[PlantChannel, PlantC
 
 def named_regulators(name: str) -> tuple[AdaptiveRegulator, AdaptiveRegulator]:
     """(pitch, yaw) regulators of the named configuration ``name``
-    (:data:`replay.controllers.CONTROLLERS`), built as the controller builds them."""
+    (:data:`replay.offline.controllers.CONTROLLERS`), built as the controller builds them."""
     config = controller_config(name)
     return build_regulator("pitch", config.pitch, config), build_regulator("yaw", config.yaw, config)
 

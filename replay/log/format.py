@@ -78,7 +78,7 @@ META_CONFIG = "htv.config"        # json (ControllerConfig.to_dict()), toml (its
 META_DEVICES = "htv.devices"      # json (DeviceSet.to_dict())
 META_SCENARIO = "htv.scenario"    # json (the caller's scenario/backend description)
 META_RECORDER = "htv.recorder"    # written on close: drops, write_errors, messages, ending
-META_EXCITATION = "htv.excitation"  # json (replay.identify.Excitation.to_dict()); only an excited ride's
+META_EXCITATION = "htv.excitation"  # json (replay.vehicle.excitation.Excitation.to_dict()); only an excited ride's
 META_CLOCK = "htv.clock"          # start_utc, log_time_offset_ns (see clock_record); optional: absent in older logs
 
 
@@ -488,7 +488,7 @@ def metadata_records(config, devices, scenario: dict, excitation=None) -> dict[s
     software version, the controller configuration (``config``: a ControllerConfig), the
     device calibration (``devices``: a DeviceSet), the ``scenario`` dict and, for an
     identification ride, the ``excitation`` added to its commands (a
-    replay.identify.Excitation, or None).  Raises
+    replay.vehicle.excitation.Excitation, or None).  Raises
     :class:`~htv_ctrl.errors.ConfigError` when ``scenario`` is not JSON-serialisable."""
     if not isinstance(scenario, dict):
         raise ConfigError(f"the ride log's scenario description must be a dict, got {type(scenario).__name__}")

@@ -19,7 +19,7 @@ It is the same recursion as :func:`htv_ctrl.closedloop.simulate_digital` with on
 to 1e-9), written with in-place numpy operations on cache-sized chunks of candidates.
 There is no torque saturation in the loop, as in the scalar path: the peaks of |e| and
 |u| are returned, and a candidate that needs more than the drive delivers is rejected by
-the caller (:mod:`replay.tune`) rather than simulated saturating.
+the caller (:mod:`replay.offline.tune`) rather than simulated saturating.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """A lock-free ring of fixed-size slots in shared memory: one producer, one consumer,
-two processes (the ride's control thread and the log writer, :mod:`replay.recorder`).
+two processes (the ride's control thread and the log writer, :mod:`replay.vehicle.recorder`).
 
 Layout of the shared file (a ``memfd`` on Linux, passed to the writer by descriptor):
 one 64-byte control line holding ``tail`` — the consumer's count of slots released so

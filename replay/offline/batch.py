@@ -1,9 +1,9 @@
 """Batch replay: many ride logs, each one job, on one core, a process pool or a Dask cluster.
 
 One job (:func:`replay_log`) is what ``htv replay`` does for one file: load the log,
-apply the what-if settings (:func:`replay.whatif.whatif_config`), rerun it
-(:func:`replay.engine.replay`), then ``--check`` it (:func:`replay.engine.compare`)
-and/or compare the commands (:func:`replay.whatif.compare_commands`), writing the
+apply the what-if settings (:func:`replay.offline.whatif.whatif_config`), rerun it
+(:func:`replay.offline.engine.replay`), then ``--check`` it (:func:`replay.offline.engine.compare`)
+and/or compare the commands (:func:`replay.offline.whatif.compare_commands`), writing the
 what-if MCAP file and the report when asked.  It returns a small picklable dict, the
 JSON object ``htv replay`` prints for one log, with ``status`` added (0 exact / no
 check, 1 mismatches, 2 a log that cannot be read or stops early) and, for status 2,
@@ -17,10 +17,10 @@ after it (:func:`output_paths`).  The runners — :func:`run_serial` (jobs = 1),
 :func:`run_dask` (a ``dask.distributed`` scheduler; the optional ``[cluster]`` extra)
 — call the same job function and return the results in input order, so they agree
 except for the wall-clock ``timing`` and ``report_s`` values.  A bar across the logs
-(:mod:`replay.progress`) advances as each completes.  The runners take any other
+(:mod:`replay.offline.progress`) advances as each completes.  The runners take any other
 picklable job too (``job``, a module-level function of one task returning a picklable
 result, and ``label``, the bar's description and unit): ``htv sweep`` runs its rides on them
-(:mod:`replay.sweep`).
+(:mod:`replay.offline.sweep`).
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Callable
 
 from htv_ctrl.errors import ConfigError, HtvError
-from replay.progress import bar
+from replay.offline.progress import bar
 
 #: seconds :func:`run_dask` waits for the scheduler to answer
 CONNECT_TIMEOUT_S = 5.0
@@ -67,7 +67,7 @@ class ReplayTask:
     @property
     def assignments(self) -> list[str]:
         """The configuration changes as written into the what-if file."""
-        from replay.whatif import assignments
+        from replay.offline.whatif import assignments
 
         return assignments(self.settings, self.filter_kind)
 
@@ -122,8 +122,8 @@ def replay_log(task: ReplayTask, show_progress: bool | None = False) -> dict:
 
 
 def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
-    from replay import engine, report, whatif
-    from replay.logreader import RideLog
+    from replay.offline import engine, report, whatif
+    from replay.log.reader import RideLog
 
     started = time.perf_counter()
     log = RideLog.open(task.log)

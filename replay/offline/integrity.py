@@ -3,11 +3,11 @@ with the logged samples themselves, beyond what a rerun recomputes.
 
 A rerun compares what the pipeline makes of the logged inputs; it cannot see an input
 that was edited to something the pipeline ignores (a timestamp; the counts of a sensor
-already marked failed are caught by the measurements, :mod:`replay.engine`).  So every
+already marked failed are caught by the measurements, :mod:`replay.offline.engine`).  So every
 logged sample is also checked against what the ride loop can have logged:
 
 - **checksum** — each /htv/sample message carries the CRC-32 of its fields as recorded
-  (:func:`replay.logformat.sample_checksum`; logs before it have none): an edit or damage
+  (:func:`replay.log.format.sample_checksum`; logs before it have none): an edit or damage
   after recording no longer matches;
 - **sequence** — by the rule of :mod:`htv_hw.sequence`: a sample that repeats the previous
   cycle's number or lies just behind it is one the ride loop drops, never logs as a
