@@ -5,7 +5,7 @@ API to a ride log's data: :func:`load` (every topic as a numpy structured array,
 :class:`RideArrays`; pandas DataFrames by :meth:`RideArrays.frame`) and :class:`RideLog`
 (metadata, configuration, counts, messages); docs/python-api.md describes them.  They
 are imported when first asked for (PEP 562), so that importing one module of the package
-(the recorder's writer process imports :mod:`replay.log.format`) does not import numpy."""
+(the recorder's writer process imports :mod:`replay.format`) does not import numpy."""
 
 from __future__ import annotations
 

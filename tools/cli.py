@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "inspect": "tools.inspect_cmd",
     "log": "tools.log_cmd",
     "ride": "tools.ride_cmd",
+    "play": "tools.play_cmd",
     "sim-device": "tools.sim_device_cmd",
     "bench": "tools.bench_cmd",
     "replay": "tools.replay_cmd",
@@ -52,7 +53,7 @@ class _Version(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, help="print the htv version and exit")
 
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        from replay.log.format import software_version
+        from replay.format import software_version
 
         version = software_version()
         print(f"htv {version['htv']}" + (f" (git {version['git']})" if version["git"] else ""))

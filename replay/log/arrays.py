@@ -4,7 +4,7 @@ array, one element per message in file order (docs/python-api.md).
 Columns.  First ``log_time_ns`` (int64): the MCAP log time [ns] — the wall clock since
 1970 in logs with an ``htv.clock`` record, the microcontroller clock in older ones
 (``RideLog.log_time_offset_ns`` is the difference).  Then every leaf of the channel's
-JSON Schema (:data:`replay.log.format.CHANNELS`), in schema order, nested objects
+JSON Schema (:data:`replay.format.CHANNELS`), in schema order, nested objects
 flattened with dots — ``pitch.kp_hat``, ``gyro.value``, ``timestamp.sec``: the paths the
 log's ``nonfinite`` lists and the replay engine's field names use.  Dtypes by schema
 type: number → float64 (non-finite values as recorded: NaN, ±inf), integer (and the
@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from htv_ctrl.errors import LogFormatError
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog, Truncation
 
 if TYPE_CHECKING:
@@ -141,7 +141,7 @@ class RideArrays(Mapping[str, np.ndarray]):
 
 def load(path: str | Path, topics: str | Iterable[str] | None = None) -> RideArrays:
     """The ride log at ``path`` as arrays (:class:`RideArrays`; columns and dtypes in the
-    module docstring): every channel the log format defines (:data:`replay.log.format.CHANNELS`),
+    module docstring): every channel the log format defines (:data:`replay.format.CHANNELS`),
     or only ``topics`` (one topic name or several) — read by the log's message indexes,
     so only those channels' messages are read and decoded.
 

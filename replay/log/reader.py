@@ -4,7 +4,7 @@
 the data, and a crashed (non-indexed) one by one pass over its records with the mcap
 package's stream reader, up to the first record it cannot read.  Messages are read the
 same way for both: in file order (the order the recorder got them), decoded with
-:func:`replay.log.format.decode_message`, so floats are exactly the recorded ones.
+:func:`replay.format.decode_message`, so floats are exactly the recorded ones.
 :meth:`RideLog.read_channels` reads whole channels in one pass into lists, undecoded —
 what a replay reads, without building a record per message.
 
@@ -37,7 +37,7 @@ from mcap.stream_reader import StreamReader
 
 from htv_ctrl.errors import LogFormatError
 from htv_hw.sequence import SequenceTracker
-from replay.log import format as lf
+from replay import format as lf
 
 _MAGIC = b"\x89MCAP0\r\n"
 _MESSAGE, _SCHEMA, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.SCHEMA), int(Opcode.CHANNEL)
@@ -85,7 +85,9 @@ class LogMessage:
     data: dict
 
 
-def _open_file(path: Path):
+def open_file(path: Path):
+    """The ride log ``path`` opened for binary reading, its MCAP magic checked; raises
+    :class:`~htv_ctrl.errors.LogFormatError` with one line when it cannot be."""
     try:
         f = open(path, "rb")
     except OSError as err:
@@ -434,7 +436,7 @@ class RideLog:
     ``devices`` (DeviceSet.to_dict() form); ``scenario`` (the caller's description);
     ``recorder`` (the recorder's closing record: drops, write_errors, messages, ending;
     None when it never closed); ``start_utc`` (the recording start, ISO 8601 UTC; None
-    for a log without :data:`~replay.log.format.META_CLOCK`) and ``log_time_offset_ns``
+    for a log without :data:`~replay.format.META_CLOCK`) and ``log_time_offset_ns``
     (log time − microcontroller timestamp [ns]; 0 without it: log time is then the
     microcontroller clock); ``metadata`` (every metadata record by name);
     ``channels`` (topic → :class:`ChannelInfo`); ``counts`` (topic → messages);
@@ -465,7 +467,7 @@ class RideLog:
         a missing or non-MCAP file, a newer format version, missing channels or missing
         metadata."""
         path = Path(path)
-        with _open_file(path) as f:
+        with open_file(path) as f:
             opened = cls._from_summary(path, f)
             if opened is not None:
                 return opened
@@ -581,7 +583,7 @@ class RideLog:
         is met, as (:class:`Truncation`, offset where reading resumed [byte])."""
         topic_of = self._topic_of
         ids = None if topics is None else self._channel_ids(topics)
-        with _open_file(self.path) as f:
+        with open_file(self.path) as f:
             scan = _Scan(f, resync=damage is not None)
             if damage is not None:
                 scan.damage = damage
@@ -603,7 +605,7 @@ class RideLog:
         when the indexes do not serve, one scan of the file, which stops at the first
         unreadable record and sets :attr:`truncated_at`, as :meth:`raw_messages` does."""
         ids = self._channel_ids(topics)
-        with _open_file(self.path) as f:
+        with open_file(self.path) as f:
             try:
                 if self.truncated_at is not None:
                     raise _IndexUnusable("the file is damaged")

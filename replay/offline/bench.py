@@ -32,8 +32,8 @@ from replay.log.reader import RideLog
 LOG_SECONDS = 600.0
 LOG_RATE_HZ = 200.0
 #: the sources a recorded simulated ride runs (packages and files): their digest keys the kept log
-_RIDE_SOURCES = ("htv_ctrl", "htv_hw", "replay/vehicle/pipeline.py", "replay/vehicle/ride.py", "replay/vehicle/recorder.py",
-                 "replay/log/format.py", "replay/offline/bench.py")
+_RIDE_SOURCES = ("htv_ctrl", "htv_hw", "replay/vehicle", "replay/log/writer.py", "replay/format.py",
+                 "replay/offline/bench.py")
 
 
 def default_log_path(seconds: float = LOG_SECONDS, rate_hz: float = LOG_RATE_HZ) -> Path:
@@ -43,7 +43,7 @@ def default_log_path(seconds: float = LOG_SECONDS, rate_hz: float = LOG_RATE_HZ)
 
 def source_digest() -> str:
     """SHA-256 of the sources of :data:`_RIDE_SOURCES` (every ``.py`` file, with its path)."""
-    root = Path(__file__).resolve().parent.parent
+    root = Path(__file__).resolve().parents[2]
     digest = hashlib.sha256()
     for source in _RIDE_SOURCES:
         paths = [root / source] if source.endswith(".py") else sorted((root / source).rglob("*.py"))

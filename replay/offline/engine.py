@@ -36,7 +36,7 @@ import numpy as np
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.hal import Sample
 from htv_hw.sequence import classify
-from replay.log import format as lf
+from replay import format as lf
 from replay.offline.integrity import Finding, findings
 from replay.log.reader import ChannelMessages, RideLog, Truncation
 from replay.vehicle.excitation import ride_pipeline

@@ -7,7 +7,7 @@ already marked failed are caught by the measurements, :mod:`replay.offline.engin
 logged sample is also checked against what the ride loop can have logged:
 
 - **checksum** — each /htv/sample message carries the CRC-32 of its fields as recorded
-  (:func:`replay.log.format.sample_checksum`; logs before it have none): an edit or damage
+  (:func:`replay.format.sample_checksum`; logs before it have none): an edit or damage
   after recording no longer matches;
 - **sequence** — by the rule of :mod:`htv_hw.sequence`: a sample that repeats the previous
   cycle's number or lies just behind it is one the ride loop drops, never logs as a

@@ -13,7 +13,7 @@ vehicle's motion is the logged one and only what the pipeline makes of it change
 unchanged under :data:`ORIGINAL_PREFIX` (``/original/htv/...``, message bytes copied) and
 the replayed measurements, estimate, regulator, command, supervisor and event channels under
 :data:`REPLAYED_PREFIX` (``/replayed/htv/...``, the schemas of
-:mod:`replay.log.format`), with the original and the replayed configuration in its
+:mod:`replay.format`), with the original and the replayed configuration in its
 metadata (:data:`META_ORIGINAL_CONFIG`, :data:`META_REPLAYED_CONFIG`, :data:`META_WHATIF`).
 The replayed messages are built from :data:`replay.offline.engine.FIELDS`, whose names are the
 messages' dotted field paths — the layout the engine reads logs by — so the layout is
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from htv_ctrl.errors import ConfigError
-from replay.log import format as lf
+from replay import format as lf
 from replay.offline.engine import COMMAND_FIELDS, FIELDS, LoggedRide, ReplayResult, largest_abs_diff
 from replay.log.reader import RideLog
 
@@ -92,7 +92,7 @@ _PLACEMENTS = tuple(_placement(name) for name in FIELDS)
 
 def cycle_messages(result: ReplayResult, k: int) -> dict[str, dict]:
     """{topic: message dict} of the per-cycle channels (/htv/measurements, /htv/estimate,
-    /htv/regulator, /htv/command) of cycle ``k`` of ``result``, in the layout of :mod:`replay.log.format`."""
+    /htv/regulator, /htv/command) of cycle ``k`` of ``result``, in the layout of :mod:`replay.format`."""
     messages: dict[str, dict] = {}
     values = result.values
     for name, (topic, path) in zip(FIELDS, _PLACEMENTS):

@@ -17,7 +17,7 @@ from htv_hw.sim.vehicle import SimVehicle
 from htv_hw.transport.pty import PtyDeviceLink, open_pty
 from htv_hw.transport.serial_hal import SerialHal
 from replay.offline import engine
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog
 from replay.vehicle.pipeline import Pipeline
 from replay.vehicle.recorder import Recorder

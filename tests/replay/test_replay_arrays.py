@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 import replay
 from htv_ctrl.errors import LogFormatError
 from log_rewrite import rewrite
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.arrays import schema_fields
 from replay.log.reader import RideLog
 

@@ -11,7 +11,7 @@ from htv_ctrl.model import RIDERS, linearise, vehicle_params
 from htv_hw.sim.hal import SimHal
 from htv_hw.sim.vehicle import SimVehicle
 from replay.offline import engine
-from replay.log import format as lf
+from replay import format as lf
 from replay.vehicle.excitation import Excitation, ExcitedPipeline
 from replay.offline.identify import IdentificationError, RideArrays, identify_log
 from replay.offline.simulated import what_if_change

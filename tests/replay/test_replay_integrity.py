@@ -11,7 +11,7 @@ from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import LogFormatError
 from htv_hw.hal import Status, open_hal
 from replay.offline import engine
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog
 from replay.vehicle.pipeline import Pipeline
 from replay.vehicle.recorder import Recorder

@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from mcap.records import Message, MessageIndex
 from mcap.stream_reader import StreamReader
 
-from replay.log import format as lf
+from replay import format as lf
 from replay.log import reader as logreader
 from replay.log.reader import RideLog
 from replay.log.recover import recover

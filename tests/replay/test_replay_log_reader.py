@@ -11,7 +11,7 @@ from mcap.writer import Writer
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError, LogFormatError
 from htv_hw.devices import DeviceSet
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog
 from replay.log.recover import META_RECOVERY, recover
 

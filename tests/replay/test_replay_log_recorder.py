@@ -32,7 +32,7 @@ from htv_ctrl.errors import ConfigError
 from htv_hw.devices import DeviceSet
 from htv_hw.devices.calibration import Calibration
 from htv_hw.hal import Sample, Status
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog, summarize
 from replay.vehicle.pipeline import Pipeline
 from replay.vehicle.recorder import CycleTiming, Recorder

@@ -14,7 +14,7 @@ from htv_hw.hal import Status
 from htv_hw.sim.hal import SimHal
 from htv_hw.sim.vehicle import SimVehicle
 from replay.offline import engine
-from replay.log.format import TOPIC_SAMPLE
+from replay.format import TOPIC_SAMPLE
 from replay.log.reader import RideLog
 from replay.vehicle.pipeline import Pipeline
 from replay.vehicle.recorder import Recorder

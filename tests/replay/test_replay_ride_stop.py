@@ -12,7 +12,7 @@ from htv_ctrl.errors import ConfigError
 from htv_ctrl.supervisor import StopRequest
 from htv_hw.hal import open_hal
 from replay.offline import engine
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog
 from replay.vehicle.pipeline import Pipeline
 from replay.vehicle.recorder import Recorder

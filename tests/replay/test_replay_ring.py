@@ -14,7 +14,7 @@ from htv_ctrl.config import ControllerConfig
 from htv_hw.devices import DeviceSet
 from htv_hw.sim.vehicle import SampleTruth
 from htv_hw.hal import open_hal
-from replay.log import format as lf
+from replay import format as lf
 from replay.offline.engine import check
 from replay.log.reader import RideLog
 from replay.vehicle.pipeline import Pipeline

@@ -14,7 +14,7 @@ from collections import deque
 from htv_ctrl.config import ControllerConfig
 from htv_hw.hal import Hal, PwmCommand, Sample, open_hal
 from replay.offline import engine
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog, summarize
 from replay.vehicle.pipeline import Pipeline
 from replay.vehicle.recorder import Recorder

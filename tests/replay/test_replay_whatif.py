@@ -11,7 +11,7 @@ from mcap.reader import make_reader
 from htv_ctrl.config import ControllerConfig
 from htv_ctrl.errors import ConfigError
 from replay.offline import engine, whatif
-from replay.log import format as logformat
+from replay import format as logformat
 from replay.log.reader import RideLog
 
 from cli_runner import htv

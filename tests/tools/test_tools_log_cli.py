@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from replay.log import format as lf
+from replay import format as lf
 from replay.log.reader import RideLog
 
 REPO = Path(__file__).resolve().parents[2]

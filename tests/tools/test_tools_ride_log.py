@@ -12,7 +12,7 @@ import pytest
 
 from htv_ctrl.config import ControllerConfig
 from htv_hw.hal import open_hal
-from replay.log import format as logformat
+from replay import format as logformat
 from replay.log.reader import RideLog
 from replay.vehicle.excitation import ride_pipeline
 from replay.vehicle.ride import RideLoop
