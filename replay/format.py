@@ -71,6 +71,7 @@ TOPIC_TIMING = "/htv/timing"
 TOPIC_SUPERVISOR = "/htv/supervisor"
 TOPIC_EVENTS = "/htv/events"
 TOPIC_TRUTH = "/htv/truth"
+TOPIC_CHECKPOINT = "/htv/checkpoint"
 
 #: MCAP metadata record names
 META_FORMAT = "htv.format"        # format_version, htv (package version), git (describe)
@@ -195,26 +196,41 @@ _SAMPLE = _message_schema("htv.Sample", "the raw HAL sample exactly as received,
     "samples_dropped": _integer("samples the ride loop received before this one and dropped by the sequence rule: "
                                 "duplicates and late ones (htv_hw.sequence) [1] (optional, read as 0)", 0),
     "crc": _integer("CRC-32 of this message's other fields as recorded (sample_checksum) [1]: an edit or damage "
-                    "after recording no longer matches it (optional: absent in older logs, then not checked)", 0)},
-    optional=("late_periods", "stop_request", "samples_dropped", "crc"))
+                    "after recording no longer matches it (optional: absent in older logs, then not checked)", 0),
+    "wheel_left": _integer("left wheel encoder counter [counts] (uint16, wraps; the motor's angle relative to the "
+                           "chassis); -1 = no encoders (optional: absent in older logs, read as -1)", -1),
+    "wheel_right": _integer("right wheel encoder counter [counts] (as wheel_left)", -1)},
+    optional=("late_periods", "stop_request", "samples_dropped", "crc", "wheel_left", "wheel_right"))
 
 #: the /htv/sample fields :func:`sample_checksum` covers, in order
 CHECKSUM_FIELDS = ("t_ns", "seq", "gyro", "tilt", "pot", "battery", "status", "samples_missed", "late_periods",
                    "stop_request", "samples_dropped")
+#: the fields added after the checksum was defined: covered, in order, only where the message has them
+CHECKSUM_ADDED = ("wheel_left", "wheel_right")
 _CHECKSUMMED = struct.Struct("<" + "q" * len(CHECKSUM_FIELDS))
+_CHECKSUMMED_ADDED = struct.Struct("<" + "q" * len(CHECKSUM_ADDED))
 _ZEROS = (0,) * len(CHECKSUM_FIELDS)
 
 
 def sample_checksum(message: dict) -> int:
     """The ``crc`` of a /htv/sample message: CRC-32 (zlib) of its :data:`CHECKSUM_FIELDS`
-    as little-endian int64, a missing optional field as 0."""
-    return zlib.crc32(_CHECKSUMMED.pack(*map(message.get, CHECKSUM_FIELDS, _ZEROS)))
+    as little-endian int64, a missing optional field as 0, continued over
+    :data:`CHECKSUM_ADDED` where the message has them (so older logs keep their sums)."""
+    crc = zlib.crc32(_CHECKSUMMED.pack(*map(message.get, CHECKSUM_FIELDS, _ZEROS)))
+    if CHECKSUM_ADDED[0] in message:
+        crc = zlib.crc32(_CHECKSUMMED_ADDED.pack(*map(message.get, CHECKSUM_ADDED, (-1,) * len(CHECKSUM_ADDED))),
+                         crc)
+    return crc
 
 _MEASUREMENTS = _message_schema("htv.Measurements", "the sample's counts converted to SI with plausibility flags", {
     "gyro": _reading("gyro pitch rate ωP", "rad/s"),
     "tilt": _reading("tilt sensor pitch angle θP", "rad"),
     "pot": _reading("handlebar yaw error δ", "rad"),
-    "battery": _reading("battery pack voltage", "V")})
+    "battery": _reading("battery pack voltage", "V"),
+    "wheel_left": _reading("left wheel spin relative to the chassis from its encoder (optional: absent in older "
+                           "logs)", "rad/s"),
+    "wheel_right": _reading("right wheel spin relative to the chassis from its encoder (optional)", "rad/s")},
+    optional=("wheel_left", "wheel_right"))
 
 _ESTIMATE = _message_schema("htv.Estimate", "the filter's estimates (Step 1)", {
     "theta": _number("pitch estimate θ̂P [rad] (+ forward)"),
@@ -227,7 +243,10 @@ _ESTIMATE = _message_schema("htv.Estimate", "the filter's estimates (Step 1)", {
     "accel_compensation": _number("axle acceleration v̇ commanded by (34)/(35), carried to the next cycle: what "
                                   "the tilt sensor's reading is compensated with (filter.accel_compensation) [m/s²]"),
     "observer_torque": _number("pitch torque Cθ carried to the next cycle: the tilt observer's prediction "
-                               "input [N·m] (0 while disengaged)")})
+                               "input [N·m] (0 while disengaged)"),
+    "speed": _number("the supervisor's speed estimate v̂ used by pushback and the stop test [m/s]: the wheel "
+                     "encoders' where valid (supervisor.speed_source), else R·(ω_L + ω_R)/2 of the commands "
+                     "(optional: absent in older logs)")})
 
 _REGULATOR = _message_schema("htv.Regulators", "regulator internals and inputs of both channels (6)/(17), "
                              "(31)/(33)", {
@@ -299,6 +318,25 @@ _TRUTH = _message_schema("htv.SimTruth", "the simulated vehicle's true state at 
     "duty_right": _number("right duty the bridge applied over that period [1] (0 unless driving)"),
     "current_left": _number("left motor current at the sample [A]"),
     "current_right": _number("right motor current at the sample [A]")})
+
+_CHECKPOINT = _message_schema("htv.Checkpoint", "the pipeline's whole state before a cycle's output (what "
+                              "Pipeline.output receives) and the ride loop's carried inputs, every "
+                              "checkpoint_interval_s of samples and at cycle 0: where a replay of a recovered log "
+                              "restarts after a gap (optional channel; a diagnostic the recorder sheds first)", {
+    "cycle": _integer("the cycle this state is the input of (its messages' MCAP sequence) [1]", 0),
+    "t_ns": _integer("that cycle's sample timestamp [ns, microcontroller clock]"),
+    "state": {"type": "object", "description": "replay.vehicle.pipeline.PipelineState as nested objects, one per NamedTuple, "
+                                               "keys its field names, leaves floats (exact; null where non-finite, "
+                                               "see nonfinite), integers (IntEnums by value) and booleans; the "
+                                               "fields are the recording code's"},
+    "loop": _object("the ride loop's state carried to this cycle", {
+        "previous_seq": {"type": ["integer", "null"],
+                         "description": "the previous cycle's sample sequence number [1]; null at cycle 0"},
+        "best_ns": {"type": ["integer", "null"],
+                    "description": "the lateness measurement's smallest arrival − t_ns offset so far [ns]; "
+                                   "null before the first sample"},
+        "last_t_ns": _integer("the lateness measurement's last sample timestamp [ns]")})})
+
 
 def _foxglove_reference(what: str, description: str) -> dict:
     """foxglove.InputReference / foxglove.StateReference of Foxglove's lineage info."""
@@ -378,10 +416,11 @@ CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec(TOPIC_SUPERVISOR, _SUPERVISOR),
     ChannelSpec(TOPIC_EVENTS, _EVENTS),
     ChannelSpec(TOPIC_TRUTH, _TRUTH),
+    ChannelSpec(TOPIC_CHECKPOINT, _CHECKPOINT),
 )
 CHANNEL_BY_TOPIC = {spec.topic: spec for spec in CHANNELS}
 #: the channels a log may lack: a recorder registers them with their first message
-OPTIONAL_TOPICS = (TOPIC_TRUTH,)
+OPTIONAL_TOPICS = (TOPIC_TRUTH, TOPIC_CHECKPOINT)
 #: the channels a log must register (a recorder registers all of them at the start)
 REQUIRED_TOPICS = tuple(spec.topic for spec in CHANNELS if spec.topic not in OPTIONAL_TOPICS)
 

@@ -34,9 +34,11 @@ import time
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 from replay import format as lf
-from replay.vehicle.records import (CYCLE, EVENT, FIXED_SIZE, HEADER, KIND_CLOSE, KIND_CYCLE, KIND_EVENT,
-                                    KIND_SUPERVISOR, KIND_TRUTH, SUPERVISOR, TRUTH, TRUTH_FIELDS, CycleRecord,
-                                    EventRecord, SupervisorRecord, TruthRecord)
+from replay.vehicle import checkpoint as cp
+from replay.vehicle.records import (CHECKPOINT, CYCLE, EVENT, FIXED_SIZE, HEADER, KIND_CHECKPOINT, KIND_CLOSE,
+                                    KIND_CYCLE, KIND_EVENT, KIND_SUPERVISOR, KIND_TRUTH, SUPERVISOR, TRUTH,
+                                    TRUTH_FIELDS, CheckpointRecord, CycleRecord, EventRecord, SupervisorRecord,
+                                    TruthRecord)
 from replay.vehicle.ring import SlotRing
 
 #: the writer closes its chunk and writes to the OS at least this often [s]
@@ -99,17 +101,20 @@ def _cycle_messages(r) -> tuple:
     sample's with its checksum (:func:`replay.format.sample_checksum`)."""
     sample = {"t_ns": r.sample_t_ns, "seq": r.seq, "gyro": r.gyro, "tilt": r.tilt, "pot": r.pot,
               "battery": r.battery, "status": r.status, "samples_missed": r.samples_missed,
-              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped}
+              "late_periods": r.late_periods, "stop_request": r.stop_request, "samples_dropped": r.samples_dropped,
+              "wheel_left": r.wheel_left, "wheel_right": r.wheel_right}
     sample["crc"] = lf.sample_checksum(sample)
     return (
         (lf.TOPIC_SAMPLE, sample),
         (lf.TOPIC_MEASUREMENTS, {"gyro": {"value": r.gyro_value, "flags": r.gyro_flags},
                                  "tilt": {"value": r.tilt_value, "flags": r.tilt_flags},
                                  "pot": {"value": r.pot_value, "flags": r.pot_flags},
-                                 "battery": {"value": r.battery_value, "flags": r.battery_flags}}),
+                                 "battery": {"value": r.battery_value, "flags": r.battery_flags},
+                                 "wheel_left": {"value": r.wheel_left_value, "flags": r.wheel_left_flags},
+                                 "wheel_right": {"value": r.wheel_right_value, "flags": r.wheel_right_flags}}),
         (lf.TOPIC_ESTIMATE, {"theta": r.theta, "omega": r.omega, "gyro_bias": r.gyro_bias, "nis": r.nis,
                              "delta": r.delta, "delta_dot": r.delta_dot, "accel_compensation": r.accel_compensation,
-                             "observer_torque": r.observer_torque}),
+                             "observer_torque": r.observer_torque, "speed": r.speed}),
         (lf.TOPIC_REGULATOR, {"pitch": {"kp_hat": r.pitch_kp_hat, "kd_hat": r.pitch_kd_hat,
                                         "k_robust": r.pitch_k_robust, "s": r.s_pitch, "t": r.pitch_t},
                               "yaw": {"kp_hat": r.yaw_kp_hat, "kd_hat": r.yaw_kd_hat,
@@ -150,6 +155,7 @@ class _LogWriter:
         self.last_t_ns = 0
         self.closed_by_recorder = False
         self.errors_reported = 0
+        self.checkpoint_layouts: dict[bytes, tuple[list, struct.Struct]] = {}  # by the record's layout JSON
         #: the recording start [ns since 1970 UTC]: log times are on this wall clock (lf.clock_record)
         self.start_utc_ns = time.time_ns()
         self.log_time_offset_ns: int | None = None  # fixed by the first message
@@ -222,6 +228,8 @@ class _LogWriter:
             elif kind == KIND_TRUTH:
                 r = TruthRecord._make(TRUTH.unpack_from(buffer, pos))
                 self.add(lf.TOPIC_TRUTH, t_ns, {"t_ns": t_ns, **{name: getattr(r, name) for name, _ in TRUTH_FIELDS}})
+            elif kind == KIND_CHECKPOINT:
+                self.checkpoint(buffer, pos, t_ns)
             elif kind == KIND_SUPERVISOR:
                 r = SupervisorRecord._make(SUPERVISOR.unpack_from(buffer, pos))
                 mode, reason = _split(buffer, pos + SUPERVISOR.size, (r.mode_len, r.reason_len))
@@ -231,6 +239,28 @@ class _LogWriter:
             self.last_t_ns = t_ns
             pos += size
         return pos
+
+    def checkpoint(self, buffer: bytearray, pos: int, t_ns: int) -> None:
+        """The /htv/checkpoint message of the checkpoint record at ``pos``."""
+        r = CheckpointRecord._make(CHECKPOINT.unpack_from(buffer, pos))
+        start = pos + CHECKPOINT.size
+        layout = bytes(buffer[start:start + r.layout_len])
+        known = self.checkpoint_layouts.get(layout)
+        if known is None:
+            try:
+                paths, codes = json.loads(layout)
+                known = self.checkpoint_layouts[layout] = (paths, struct.Struct("<" + codes))
+            except (ValueError, TypeError, struct.error) as err:
+                raise LogFormatError(f"log writer got a checkpoint with a corrupt layout: {err}") from None
+        paths, leaves = known
+        if leaves.size != r.values_len:
+            raise LogFormatError(f"log writer got a checkpoint of {r.values_len} value bytes for a {leaves.size}-byte "
+                                 "layout")
+        values = leaves.unpack_from(buffer, start + r.layout_len)
+        self.add(lf.TOPIC_CHECKPOINT, t_ns, {
+            "cycle": r.cycle, "t_ns": t_ns, "state": cp.nested(paths, values),
+            "loop": {"previous_seq": r.previous_seq if r.known & 1 else None,
+                     "best_ns": r.best_ns if r.known & 2 else None, "last_t_ns": r.last_t_ns}}, r.cycle)
 
     def flush(self, fsync: bool) -> None:
         """Close the chunk in progress and hand everything to the OS; events on errors."""

@@ -13,7 +13,9 @@ builds the JSON messages of :mod:`replay.format` and writes the MCAP file with t
 ``mcap`` package.  The control thread never waits.  The parent process runs no extra thread.
 
 When the ring fills anyway.  Records are replay inputs or diagnostics.  Diagnostics are
-the simulator's truth (``/htv/truth``) and the events of :data:`DIAGNOSTIC_SOURCES` (the
+the simulator's truth (``/htv/truth``), the checkpoints (``/htv/checkpoint``, the pipeline's
+whole state once a second: a replay from cycle 0 does not need them, one restarting after
+a gap of a recovered log does) and the events of :data:`DIAGNOSTIC_SOURCES` (the
 ride loop's and the recorder's: deadline overruns, dropped samples, stop steps), which a
 replay neither reads nor compares; everything else — the cycles (raw samples, commands
 and all the pipeline computed), the supervisor's states and its events — is a replay
@@ -45,9 +47,10 @@ from typing import TYPE_CHECKING, NamedTuple
 
 from htv_ctrl.errors import ConfigError, LogFormatError
 from replay import format as lf
-from replay.vehicle.records import (CYCLE_SIZE, EVENT, HEADER, KIND_CLOSE, KIND_CYCLE, KIND_EVENT, KIND_SUPERVISOR,
-                                    KIND_TOPICS, KIND_TRUTH, LARGEST_RECORD, SHED_TEXT_BYTES, SUPERVISOR, TRUTH,
-                                    pack_cycle_into, text)
+from replay.vehicle import checkpoint as cp
+from replay.vehicle.records import (CHECKPOINT, CYCLE_SIZE, EVENT, HEADER, KIND_CHECKPOINT, KIND_CLOSE, KIND_CYCLE,
+                                    KIND_EVENT, KIND_SUPERVISOR, KIND_TOPICS, KIND_TRUTH, LARGEST_RECORD,
+                                    SHED_TEXT_BYTES, SUPERVISOR, TRUTH, pack_cycle_into, text)
 from replay.vehicle.ring import SlotRing, slots_for
 
 if TYPE_CHECKING:  # the writer process imports this module: keep it light
@@ -169,6 +172,7 @@ class Recorder:
         self._writer_status: dict = {"errors": 0, "last_error": "", "messages": 0}
         self._status_buffer = b""
         self._cycles = 0
+        self._checkpoint_layouts: dict[tuple, tuple[struct.Struct, bytes]] = {}  # by the state's types
         self._closed = False
         self._writer_gone = False
         # at least twice the largest record: one that must start past a padded end fits an empty ring
@@ -290,7 +294,8 @@ class Recorder:
                 p.kp_hat, p.kd_hat, p.k_robust, c.s_pitch, y.kp_hat, y.kd_hat, y.k_robust, c.s_yaw,
                 p.t, y.t, c.theta_ref, out.decision.engaged, c.steering, c.c_theta, c.c_delta, c.c_left, c.c_right, c.omega_left, c.omega_right,
                 c.duty_left, c.duty_right, cmd.duty_left, cmd.duty_right, b.brake, b.flags_left, b.flags_right,
-                cmd.seq, c.finite)
+                cmd.seq, c.finite, sample.wheel_left, sample.wheel_right, r.wheel_left.value, r.wheel_left.flags,
+                r.wheel_right.value, r.wheel_right.flags, out.decision.speed)
         except (struct.error, TypeError) as err:
             self._local_error(f"cycle {self._cycles} at t={t_ns} ns not recordable: {err}")
             return
@@ -308,6 +313,46 @@ class Recorder:
             TRUTH.pack_into(self._ring.buffer, at, KIND_TRUTH, TRUTH.size, self.drops, *truth)
         except (struct.error, TypeError) as err:
             self._local_error(f"truth at t={truth[0]!r} ns not recordable: {err}")
+            return
+        self._ring.publish()
+
+    def record_checkpoint(self, t_ns: int, state: PipelineState, loop: cp.LoopState) -> None:
+        """Record a checkpoint (``/htv/checkpoint``, :mod:`replay.vehicle.checkpoint`): ``state``, the
+        pipeline state the next cycle recorded (:meth:`record_cycle`) starts from, and
+        ``loop``, the ride loop's carried state; at ``t_ns`` [ns].  A diagnostic, shed
+        first when the ring is full: the cycles hold everything a replay from cycle 0
+        needs.  The state's layout is worked out once per combination of types, so a
+        checkpoint costs the caller the walk over the state and one copy (see
+        docs/log-format.md).  Never blocks; a state that cannot be packed is counted in
+        :attr:`errors`."""
+        values: list = []
+        types: list = []
+        cp.flat_values(state, values, types)
+        key = tuple(types)
+        packing = self._checkpoint_layouts.get(key)
+        if packing is None:
+            try:
+                paths, codes = cp.layout(state)
+            except cp.CheckpointMismatch as err:
+                self._local_error(f"checkpoint at t={t_ns!r} ns not recordable: {err}")
+                return
+            packing = self._checkpoint_layouts[key] = (struct.Struct("<" + codes),
+                                                       json.dumps([paths, codes]).encode())
+        leaves, layout = packing
+        size = CHECKPOINT.size + len(layout) + leaves.size
+        at = self._claim(size, KIND_CHECKPOINT, t_ns, True)
+        if at < 0:
+            return
+        previous_seq, best_ns, last_t_ns = loop
+        known = int(previous_seq is not None) | int(best_ns is not None) << 1
+        buffer, after = self._ring.buffer, at + CHECKPOINT.size
+        try:
+            CHECKPOINT.pack_into(buffer, at, KIND_CHECKPOINT, size, self.drops, t_ns, self._cycles,
+                                  previous_seq or 0, best_ns or 0, last_t_ns, known, len(layout), leaves.size)
+            buffer[after:after + len(layout)] = layout
+            leaves.pack_into(buffer, after + len(layout), *values)
+        except (struct.error, TypeError, ValueError) as err:
+            self._local_error(f"checkpoint at t={t_ns!r} ns not recordable: {err}")
             return
         self._ring.publish()
 
@@ -353,7 +398,8 @@ class Recorder:
         """Room in the ring for a ``length``-byte record of ``kind`` at ``t_ns``: its offset,
         or -1 with the record counted — shed (a ``diagnostic``, beyond the headroom),
         dropped (a replay input, ring full) or an error (after :meth:`close`).  Waits for
-        room only when ``lossless``."""
+        room only when ``lossless`` and the record can fit at all (a checkpoint larger than a
+        tiny ring is shed)."""
         if self._closed:
             self._local_error("log writer unreachable: the recorder is closed")
             return -1
@@ -361,7 +407,7 @@ class Recorder:
             self._report_shedding(t_ns, None)
         keep = self._keep_free if diagnostic else 0
         at = self._ring.claim(length, keep)
-        if at < 0 and self.lossless:
+        if at < 0 and self.lossless and slots_for(length) + keep <= self._ring.slots:  # else room never comes
             at = self._wait_claim(length, keep, None)
         if at < 0:
             self._lost[kind] += 1

@@ -38,7 +38,9 @@ CYCLE, CycleRecord = layout(
     ("c_theta", "d"), ("c_delta", "d"), ("c_left", "d"), ("c_right", "d"), ("omega_left", "d"),
     ("omega_right", "d"), ("duty_left_requested", "d"), ("duty_right_requested", "d"),
     ("duty_left", "d"), ("duty_right", "d"), ("brake", "?"), ("flags_left", "q"), ("flags_right", "q"),
-    ("command_seq", "q"), ("finite", "?"))
+    ("command_seq", "q"), ("finite", "?"),
+    ("wheel_left", "q"), ("wheel_right", "q"), ("wheel_left_value", "d"), ("wheel_left_flags", "q"),
+    ("wheel_right_value", "d"), ("wheel_right_flags", "q"), ("speed", "d"))
 EVENT, EventRecord = layout(*HEADER_FIELDS, ("level", "B"), ("line", "Q"), ("message_len", "H"),
                                ("name_len", "H"), ("file_len", "H"))
 SUPERVISOR, SupervisorRecord = layout(*HEADER_FIELDS, ("flags", "q"), ("mode_len", "H"), ("reason_len", "H"))
@@ -47,16 +49,22 @@ TRUTH_FIELDS = (("t", "d"), ("pitch", "d"), ("pitch_rate", "d"), ("speed", "d"),
                  ("yaw_rate", "d"), ("fallen", "?"), ("slipping", "?"), ("bridge", "q"), ("duty_left", "d"),
                  ("duty_right", "d"), ("current_left", "d"), ("current_right", "d"))
 TRUTH, TruthRecord = layout(*HEADER_FIELDS, *TRUTH_FIELDS)
+#: a checkpoint (replay.vehicle.checkpoint): the cycle, the loop's state (``known`` bit 1: previous_seq, bit 2: best_ns
+#: are set), then the JSON of the state's layout (paths and struct codes) and the state's leaves packed by it
+CHECKPOINT, CheckpointRecord = layout(*HEADER_FIELDS, ("cycle", "Q"), ("previous_seq", "q"), ("best_ns", "q"),
+                                         ("last_t_ns", "q"), ("known", "B"), ("layout_len", "H"),
+                                         ("values_len", "H"))
 
-KIND_CYCLE, KIND_EVENT, KIND_SUPERVISOR, KIND_CLOSE, KIND_TRUTH = 1, 2, 3, 4, 5
+KIND_CYCLE, KIND_EVENT, KIND_SUPERVISOR, KIND_CLOSE, KIND_TRUTH, KIND_CHECKPOINT = 1, 2, 3, 4, 5, 6
 FIXED_SIZE = {KIND_CYCLE: CYCLE.size, KIND_EVENT: EVENT.size, KIND_SUPERVISOR: SUPERVISOR.size,
-               KIND_CLOSE: HEADER.size, KIND_TRUTH: TRUTH.size}
+               KIND_CLOSE: HEADER.size, KIND_TRUTH: TRUTH.size, KIND_CHECKPOINT: CHECKPOINT.size}
 pack_cycle_into = CYCLE.pack_into
 CYCLE_SIZE = CYCLE.size
 #: the channels of each record kind's messages (what a lost record costs, per channel)
 KIND_TOPICS = {KIND_CYCLE: (lf.TOPIC_SAMPLE, lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf.TOPIC_REGULATOR,
                               lf.TOPIC_COMMAND, lf.TOPIC_TIMING),
-                KIND_EVENT: (lf.TOPIC_EVENTS,), KIND_SUPERVISOR: (lf.TOPIC_SUPERVISOR,), KIND_TRUTH: (lf.TOPIC_TRUTH,)}
+                KIND_EVENT: (lf.TOPIC_EVENTS,), KIND_SUPERVISOR: (lf.TOPIC_SUPERVISOR,), KIND_TRUTH: (lf.TOPIC_TRUTH,),
+                KIND_CHECKPOINT: (lf.TOPIC_CHECKPOINT,)}
 
 #: largest UTF-8 sizes of an event's / a supervisor state's strings [bytes]: a record takes at most 29 slots
 TEXT_LIMITS = {"message": 3000, "name": 200, "file": 300, "mode": 200, "reason": 3000}
