@@ -11,7 +11,8 @@ read (a duplicated or reordered message is named as such) — a truncated one is
 replayed up to its last complete cycle and the line says where it stopped.  A recovered
 log with gaps (``htv log recover``) is checked over its readable stretch from cycle 0, and
 each later stretch from its first checkpoint (``/htv/checkpoint``, the pipeline's whole
-state, logged once a second), exactly; every stretch and gap is listed in sample time, a
+state, logged once a second), exactly — when the log's start is lost, every stretch from
+its checkpoint, the first of them the ride (a log without checkpoints is refused); every stretch and gap is listed in sample time, a
 later stretch without a usable checkpoint marked not checked, with the reason
 (``stretches``, ``gaps`` in ``--json``); the exit status covers every stretch checked.  ``--json``
 prints one object (cycles, mismatches, max_abs_diff, first_mismatch, findings, timing, …).
@@ -106,7 +107,9 @@ def _print_whatif(w: dict) -> None:
 def _print_check(r: dict) -> None:
     """The --check lines of one log's result."""
     timing = r["timing"]
-    print(f"{r['path']}: {r['cycles']} cycles compared ({timing['ride_s']:.2f} s of ride), "
+    cycles = f"{r['cycles']} cycles" if not r["first_cycle"] else \
+        f"{r['cycles']} cycles from cycle {r['first_cycle']} (its checkpoint; the log's start is lost)"
+    print(f"{r['path']}: {cycles} compared ({timing['ride_s']:.2f} s of ride), "
           f"{r['mismatches']} mismatches, largest difference {_number(r['max_abs_diff'])}")
     print(f"time: load {timing['load_s']:.3f} s, pipeline {timing['replay_s']:.3f} s, "
           f"compare {timing['compare_s']:.3f} s ({timing['speedup']:.0f}x real time)")
@@ -144,7 +147,9 @@ def _stretch_lines(r: dict) -> list[str]:
         if is_stretch:
             s = item
             cycles = f"cycles {s['first_cycle']}-{s['first_cycle'] + s['cycles'] - 1}"
-            state = f"NOT {what}: {s['why_not']}" if not s["replayed"] else _checked_from(s) if s["first_cycle"] else \
+            state = f"NOT {what}: {s['why_not']}" if not s["replayed"] else \
+                _checked_from(s) if "checked_from_cycle" in s else \
+                f"replayed from cycle {s['from_cycle']} (checkpoint)" if s.get("from_cycle") else \
                 "checked (the result above)" if "mismatches" in r else what
             lines.append(f"  stretch {_span(s['start_ns'], s['end_ns'])} ({cycles}): {state}")
         else:
@@ -220,7 +225,9 @@ def _summary_line(r: dict) -> str:
         n = len(r["stretches"])
         restarted = sum(s["replayed"] for s in r["stretches"]) - 1
         differ = sum(not s.get("exact", True) for s in r["stretches"])
-        parts.append(f"recovered: {'the first of ' if n > 1 else ''}{n} readable stretch{'es' if n > 1 else ''} "
+        start = next((s["from_cycle"] for s in r["stretches"] if "from_cycle" in s), 0)  # the log's start lost
+        which = f"the one from checkpoint cycle {start} of " if start else "the first of " if n > 1 else ""
+        parts.append(f"recovered: {which}{n} readable stretch{'es' if n > 1 else ''} "
                      f"replayed" + (f", {restarted} more checked from checkpoints" if restarted else "")
                      + (f" ({differ} not exact)" if differ else "") + f" (gaps {gaps} of sample time)")
     if "error" in r:

@@ -160,8 +160,9 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
         report_started = time.perf_counter()
         files = report.write_report(ride, config, result, task.report, filter_runs)["files"]
         summary["report"] = {"dir": task.report, "files": files, "report_s": time.perf_counter() - report_started}
-    if ride.gaps:  # a recovered log: the stretch replayed is the first; --check the others from their checkpoints
-        outcome["stretches"] = [_stretch_result(ride, stretch, config, task.check) for stretch in ride.stretches]
+    if ride.gaps:  # a recovered log: the ride replays one stretch; --check the others from their checkpoints
+        outcome["stretches"] = [_stretch_result(ride, stretch, config, checked if task.check else None)
+                                for stretch in ride.stretches]
         outcome["gaps"] = [{**gap.to_dict(), "text": str(gap)} for gap in ride.gaps]
         if task.check and not all(s.get("exact", True) for s in outcome["stretches"]):
             outcome["exact"], outcome["status"] = False, max(outcome["status"], 1)
@@ -172,24 +173,36 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
     return outcome
 
 
-def _stretch_result(ride, stretch, config, check: bool) -> dict:
-    """A recovered log's ``stretch`` as JSON; with ``check``, a later one that has a
-    usable checkpoint is replayed from it and compared (``replayed``, ``checked_from_cycle``,
-    ``cycles_checked``, ``exact``, ``mismatches``, ``first_mismatch``, ``findings``)."""
+def _stretch_result(ride, stretch, config, checked) -> dict:
+    """A recovered log's ``stretch`` as JSON.  The ride's own stretch is ``replayed``;
+    when the ride starts at a checkpoint (the log's start lost) it says so
+    (``from_cycle``) and, with the ride's CheckReport ``checked`` (None without
+    --check), carries that check as a later one's.  With ``checked``, a later stretch
+    that has a usable checkpoint is replayed from it and compared (``replayed``,
+    ``checked_from_cycle``, ``cycles_checked``, ``exact``, ``mismatches``,
+    ``first_mismatch``, ``findings``)."""
     from replay.offline import engine
 
-    out = stretch.to_dict()
-    restart = ride.restarts.get(stretch.first_cycle)
-    if restart is None:
-        return out
-    if not check:
-        out["why_not"] = "a what-if replays the stretch from cycle 0 only (--check checks this one from its checkpoint)"
-        return out
-    report = engine.compare(restart, engine.replay(restart, config))
-    out.update({"replayed": True, "checked_from_cycle": restart.first_cycle, "cycles_checked": report.cycles,
-                "exact": report.exact, "mismatches": report.mismatches,
-                "first_mismatch": report.first_mismatch.to_dict() if report.first_mismatch else None,
-                "findings": [f.to_dict() for f in report.findings]})
+    out = stretch.to_dict(stretch is ride.stretch)
+    if stretch is ride.stretch:
+        if not ride.first_cycle:
+            return out
+        out["from_cycle"] = ride.first_cycle
+        report = checked
+    else:
+        restart = ride.restarts.get(stretch.first_cycle)
+        if restart is None:
+            return out
+        if checked is None:
+            out["why_not"] = (f"a what-if replays the stretch from cycle {ride.first_cycle} only (--check checks "
+                              "this one from its checkpoint)")
+            return out
+        report = engine.compare(restart, engine.replay(restart, config))
+    if report is not None:
+        out.update({"replayed": True, "checked_from_cycle": report.first_cycle, "cycles_checked": report.cycles,
+                    "exact": report.exact, "mismatches": report.mismatches,
+                    "first_mismatch": report.first_mismatch.to_dict() if report.first_mismatch else None,
+                    "findings": [f.to_dict() for f in report.findings]})
     return out
 
 

@@ -18,7 +18,9 @@ where the file stops); a recovered log with gaps (``htv log recover``) replays i
 stretch from cycle 0 (:class:`Stretch`; ``LoggedRide.stretches`` lists all of them and
 ``LoggedRide.gaps`` the gaps); a later stretch restarts at its first checkpoint
 (``/htv/checkpoint``, :mod:`replay.vehicle.checkpoint`; ``LoggedRide.restarts``) and cannot be
-restarted exactly without one (:data:`NO_CHECKPOINT`); a log whose per-cycle messages are
+restarted exactly without one (:data:`NO_CHECKPOINT`); when the log's start is lost, the
+first stretch that restarts at its checkpoint is the ride (``first_cycle`` its
+checkpoint's cycle), and a log without one is refused; a log whose per-cycle messages are
 not cycles 0, 1, 2, … (the recorder dropped some, or a message is duplicated or out of
 order) cannot be rerun
 exactly and raises :class:`~htv_ctrl.errors.LogFormatError` naming what was found.
@@ -124,10 +126,10 @@ class Stretch:
     def restartable(self) -> bool:
         return self.why_not is None
 
-    def to_dict(self) -> dict:
-        """JSON form; ``replayed``: replayed with the ride itself (the stretch from cycle 0)."""
+    def to_dict(self, replayed: bool) -> dict:
+        """JSON form; ``replayed``: replayed with the ride itself (:attr:`LoggedRide.stretch`)."""
         return {"first_cycle": self.first_cycle, "cycles": self.cycles, "start_ns": self.start_ns,
-                "end_ns": self.end_ns, "checkpoint": self.checkpoint, "replayed": self.first_cycle == 0,
+                "end_ns": self.end_ns, "checkpoint": self.checkpoint, "replayed": replayed,
                 "why_not": self.why_not}
 
 
@@ -149,9 +151,11 @@ class LoggedRide:
     ``excitation`` (:class:`~replay.vehicle.excitation.Excitation` of an identification ride, else None);
     for a recovered log with gaps (:func:`replay.log.recover.recovery_gaps`), its ``gaps``
     and all its readable ``stretches`` (:class:`Stretch`), of which this ride holds the
-    first, from cycle 0 (both empty for a log without gaps), and ``restarts`` {a later
-    stretch's first cycle: the LoggedRide of that stretch from its checkpoint on}.
-    ``first_cycle``: the cycle the lists start at (0, or a restart's checkpoint cycle);
+    first, from cycle 0 — or, when the log's start is lost, the first that restarts at
+    its checkpoint (:attr:`stretch`) — (both empty for a log without gaps), and
+    ``restarts`` {a later stretch's first cycle: the LoggedRide of that stretch from its
+    checkpoint on}.  ``first_cycle``: the cycle the lists start at (0, or the checkpoint
+    cycle of a ride or restart from a checkpoint);
     ``start``: a restart's (PipelineState, :class:`~replay.vehicle.checkpoint.LoopState`) from
     its checkpoint (None: the initial state); ``checkpoints`` {index: /htv/checkpoint
     message} of the cycles this ride holds, compared with the replayed state."""
@@ -182,6 +186,18 @@ class LoggedRide:
     def cycles(self) -> int:
         """Complete cycles in the log [1]."""
         return len(self.samples)
+
+    @property
+    def stretch(self) -> Stretch | None:
+        """The stretch of ``stretches`` this ride replays (None for a log without gaps)."""
+        return next((s for s in self.stretches if s.first_cycle <= self.first_cycle < s.first_cycle + s.cycles), None)
+
+    @property
+    def origin_ns(self) -> int:
+        """The sample time of cycle 0 [ns]: the first sample's, or for a ride from a later
+        checkpoint (its start lost), that less ``first_cycle`` nominal periods — the
+        time the excitation runs on, looked up by cycle count (:mod:`replay.vehicle.excitation`)."""
+        return self.samples[0].t_ns - round(self.first_cycle * 1e9 / self.config.rate_hz)
 
 
 @dataclass
@@ -448,21 +464,24 @@ def _collector_paused():
 
 
 def data_ends(ride: LoggedRide) -> dict | None:
-    """Where the data of a recovered ``ride`` ends — its first stretch, all that
-    :func:`load_ride` loads and :mod:`replay.offline.identify` and :mod:`replay.offline.tune` use — in
-    ride time (since the first cycle, the time they work in) [s]: ``data_ends_s`` (the
-    last cycle plus one period), ``gaps`` ([start_s, end_s or None for the end of the
-    log] each), ``later_stretches`` (not used) and a ``text`` saying so.  A log that
-    stops early without being recovered (``truncated_at``) ends where it stops; None for
-    a complete log without gaps."""
-    t0 = ride.samples[0].t_ns
+    """Where the data of a recovered ``ride`` ends — the stretch :func:`load_ride` loads
+    (its first, or the first from a checkpoint when the log's start is lost) and
+    :mod:`replay.offline.identify` and :mod:`replay.offline.tune` use — in ride time (since
+    cycle 0, :attr:`LoggedRide.origin_ns`, the time they work in) [s]: ``data_starts_s``
+    (the ride's first cycle: 0, or its checkpoint's), ``data_ends_s`` (the last cycle plus
+    one period), ``gaps`` ([start_s or None for the start of the log, end_s or None for
+    its end] each), ``later_stretches`` (the other readable stretches, not used) and a
+    ``text`` saying so.  A log that stops early without being recovered
+    (``truncated_at``) ends where it stops; None for a complete log without gaps."""
+    t0 = ride.origin_ns
+    start_s = (ride.samples[0].t_ns - t0) / 1e9
     end_s = (ride.samples[-1].t_ns - t0) / 1e9 + 1.0 / ride.config.rate_hz
     if not ride.gaps:
         t = ride.truncated_at
         if t is None:
             return None
         stop = None if t.log_time_ns is None else (t.log_time_ns - t.offset_ns - t0) / 1e9
-        return {"data_ends_s": end_s, "gaps": [[stop, None]], "later_stretches": None,
+        return {"data_starts_s": start_s, "data_ends_s": end_s, "gaps": [[stop, None]], "later_stretches": None,
                 "text": f"data ends at {end_s:.3f} s (the log stops being readable there, at byte {t.offset}: "
                         f"{t.reason}; `htv log recover` keeps every intact chunk after it)"}
     gaps = [[None if g.before_sample_ns is None else (g.before_sample_ns - t0) / 1e9,
@@ -470,9 +489,12 @@ def data_ends(ride: LoggedRide) -> dict | None:
     later = len(ride.stretches) - 1
     spans = ", ".join(f"{'the start' if a is None else f'{a:.3f} s'}-{'the end' if b is None else f'{b:.3f} s'}"
                       for a, b in gaps)
-    unused = f"; {later} later readable stretch{'es' if later != 1 else ''} not used" if later else ""
-    return {"data_ends_s": end_s, "gaps": gaps, "later_stretches": later,
-            "text": f"data ends at {end_s:.3f} s (recovered log; gap{'s' if len(gaps) != 1 else ''} {spans}{unused})"}
+    unused = f"; {later} other readable stretch{'es' if later != 1 else ''} not used" if later else ""
+    starts = "" if not ride.first_cycle else \
+        f"data starts at {start_s:.3f} s (cycle {ride.first_cycle}, its first checkpoint after the lost start), "
+    return {"data_starts_s": start_s, "data_ends_s": end_s, "gaps": gaps, "later_stretches": later,
+            "text": f"{starts}data ends at {end_s:.3f} s (recovered log; gap{'s' if len(gaps) != 1 else ''} "
+                    f"{spans}{unused})"}
 
 
 def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int,
@@ -489,6 +511,8 @@ def _stretches(samples: ChannelMessages, gaps: tuple[Gap, ...], offset_ns: int,
     for number, (start, end) in enumerate(zip(bounds[::2], bounds[1::2])):
         if number and start is None:  # a gap with nothing read after it ends the log
             break
+        if number < len(gaps) and end is None:  # a gap with nothing read before it starts the log
+            continue
         inside = np.ones(times.size, dtype=bool)
         if start is not None:
             inside &= times > start
@@ -624,26 +648,39 @@ def load_ride(log: RideLog) -> LoggedRide:
     gaps = tuple(recovery_gaps(log))
     if not gaps:
         return _load(new_ride(), channels, checkpoints)
-    # a recovered log: the ride is its first stretch, the messages before the first gap
+    # a recovered log: the ride is its first stretch, the messages before the first gap, or,
+    # when the start of the log is lost, the first stretch restartable at its checkpoint
     stretches = list(_stretches(channels[lf.TOPIC_SAMPLE], gaps, log.log_time_offset_ns, checkpoints))
-    if not stretches or stretches[0].first_cycle != 0:
-        raise LogFormatError(f"ride log {path}: its first gap ({gaps[0]}) leaves no readable stretch from "
-                             f"cycle 0, where a replay starts; after a gap {NO_RESTART_STATE}")
-    ride = _load(new_ride(), {topic: _before(channel, gaps[0].before_log_ns) for topic, channel in channels.items()},
-                 checkpoints)
-    for number, stretch in enumerate(stretches[1:], start=1):
+    ride = None
+    if stretches and stretches[0].first_cycle == 0:
+        ride = _load(new_ride(), {topic: _before(channel, gaps[0].before_log_ns)
+                                  for topic, channel in channels.items()}, checkpoints)
+    for number, stretch in enumerate(stretches):
         if stretch.checkpoint is None:
             continue
         try:
             first_ns = checkpoints[stretch.checkpoint]["t_ns"] + log.log_time_offset_ns
             window = {topic: _between(channel, first_ns, stretch.end_ns + log.log_time_offset_ns)
                       for topic, channel in channels.items()}
-            ride.restarts[stretch.first_cycle] = _load(new_ride(), window, checkpoints, stretch.checkpoint)
+            restart = _load(new_ride(), window, checkpoints, stretch.checkpoint)
         except (cp.CheckpointMismatch, KeyError, TypeError) as err:
             stretches[number] = replace(stretch, why_not=f"its checkpoint at cycle {stretch.checkpoint} does not fit "
                                                          f"this code's pipeline state: {err}")
+            continue
         except LogFormatError as err:  # the stretch's own messages: not rerunnable from there
             stretches[number] = replace(stretch, why_not=f"from its checkpoint at cycle {stretch.checkpoint}: {err}")
+            continue
+        if ride is None:
+            ride = restart
+        else:
+            ride.restarts[stretch.first_cycle] = restart
+    if ride is None:
+        why = next((s.why_not for s in stretches if s.checkpoint is not None), None)
+        raise LogFormatError(f"ride log {path}: its first gap ({gaps[0]}) leaves no readable stretch from cycle 0, "
+                             "where a replay starts, and "
+                             + (f"no later stretch restarts at its checkpoint (the first: {why})" if why else
+                                f"no later stretch holds a checkpoint ({lf.TOPIC_CHECKPOINT}; a log recorded "
+                                f"before them has none): after a gap {NO_RESTART_STATE}"))
     ride.gaps, ride.stretches = gaps, tuple(stretches)
     return ride
 

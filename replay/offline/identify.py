@@ -140,7 +140,10 @@ class RideArrays:
         :meth:`from_outputs` would have had during the ride: the logged estimates and
         commands (``/htv/estimate``, ``/htv/command`` — the duties handed to the HAL, an
         excitation included), and the measurements converted from the logged raw samples
-        by the logged devices' adapters (:meth:`replay.vehicle.pipeline.Pipeline.measurements`)."""
+        by the logged devices' adapters (:meth:`replay.vehicle.pipeline.Pipeline.measurements`);
+        ``t`` in ride time since cycle 0 (:attr:`~replay.offline.engine.LoggedRide.origin_ns`:
+        the first cycle's time, or a recovered ride's from a later checkpoint placed at its
+        cycle) [s]."""
         if not ride.samples:
             raise IdentificationError(f"ride log {ride.path} has no cycles")
         pipeline = Pipeline(ride.config, ride.devices)
@@ -149,7 +152,7 @@ class RideArrays:
                                        dtype=float).T
         v = ride.values
         t_ns = np.array([s.t_ns for s in ride.samples], dtype=np.int64)
-        return cls((t_ns - t_ns[0]) * 1e-9, v["estimate.theta"], v["estimate.omega"], v["estimate.delta"],
+        return cls((t_ns - ride.origin_ns) * 1e-9, v["estimate.theta"], v["estimate.omega"], v["estimate.delta"],
                    v["estimate.delta_dot"], v["c_theta"], v["c_delta"], gyro, tilt,
                    v["duty_left"], v["duty_right"], battery, v["omega_left"], v["omega_right"],
                    rate_hz=float(ride.config.rate_hz))

@@ -216,7 +216,8 @@ def run_metrics(t_s: np.ndarray, run: Run) -> dict:
 
 
 def metrics_document(ride: LoggedRide, runs: dict[str, Run], t_s: np.ndarray) -> dict:
-    """The :data:`METRICS_JSON` object: ``log``, ``cycles``, ``duration_s``, ``changed``
+    """The :data:`METRICS_JSON` object: ``log``, ``cycles``, ``first_cycle`` (0, or the
+    checkpoint a recovered log whose start is lost replays from), ``duration_s``, ``changed``
     {dotted key: [logged, what-if]}, ``units``, and ``runs`` {name: {``source``,
     ``filter``, ``configuration`` (:func:`configuration_label`), ``pitch``, ``yaw``, ``max_abs_duty``, ``mode_changes``}} (non-finite
     numbers as their names)."""
@@ -226,7 +227,7 @@ def metrics_document(ride: LoggedRide, runs: dict[str, Run], t_s: np.ndarray) ->
         return _finite_or_name(node) if isinstance(node, float) else node
 
     replayed = runs["replayed"].config
-    return {"log": ride.path, "cycles": ride.cycles, "duration_s": float(t_s[-1] - t_s[0]) if t_s.size else 0.0,
+    return {"log": ride.path, "cycles": ride.cycles, "first_cycle": ride.first_cycle, "duration_s": float(t_s[-1] - t_s[0]) if t_s.size else 0.0,
             "changed": {key: list(pair) for key, pair in config_differences(ride.config, replayed).items()},
             "units": {"iae": "rad*s", "peak_abs": "rad", "rms": "rad", "control_effort": "N^2*m^2*s",
                       "max_abs_duty": "1", "mode_changes": "1"},
@@ -250,8 +251,10 @@ def metrics_markdown(document: dict) -> str:
 
     deg = math.degrees(1.0)
     changed = ", ".join(f"{k} {a!r} → {b!r}" for k, (a, b) in document["changed"].items()) or "nothing"
+    start = f" from cycle {document['first_cycle']} (the first checkpoint after the log's lost start)" \
+        if document["first_cycle"] else ""
     lines = [f"# Replay report: {document['log']}", "",
-             f"{document['cycles']} cycles, {document['duration_s']:.3f} s; what-if changed: {changed}", "",
+             f"{document['cycles']} cycles{start}, {document['duration_s']:.3f} s; what-if changed: {changed}", "",
              "| run | filter | channel | IAE [deg·s] | peak abs [deg] | RMS [deg] | ∫u²dt [N²·m²·s] |",
              "|---|---|---|---:|---:|---:|---:|"]
     for name, run in document["runs"].items():

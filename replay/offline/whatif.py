@@ -122,7 +122,8 @@ def _replayed_messages(result: ReplayResult):
 # -- comparing ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ModeChange:
-    """The supervisor entered ``mode`` at ``cycle`` (``t_ns`` [ns], microcontroller clock)."""
+    """The supervisor entered ``mode`` at ``cycle`` (since the log's start, also for a
+    ride replayed from a later checkpoint) (``t_ns`` [ns], microcontroller clock)."""
 
     cycle: int
     t_ns: int
@@ -168,10 +169,12 @@ def compare_commands(ride: LoggedRide, result: ReplayResult, config) -> WhatIfCo
     if result.cycles != ride.cycles:
         raise ValueError(f"the replay has {result.cycles} cycles, the log {ride.cycles}")
     largest = {name: largest_abs_diff(ride.values[name], result.values[name]) for name in COMPARED_FIELDS}
-    t = result.t_ns
-    original = tuple(ModeChange(k, t[k], change[0]) for k, change in sorted(ride.supervisor.items()))
-    replayed = tuple(ModeChange(k, t[k], result.modes[k]) for k in range(result.cycles)
-                     if k == 0 or result.modes[k] != result.modes[k - 1])
+    t, first = result.t_ns, ride.first_cycle
+    original = tuple(ModeChange(first + k, t[k], change[0]) for k, change in sorted(ride.supervisor.items()))
+    # before the first cycle: no mode, or a ride from a checkpoint: the checkpoint's
+    modes = [None if ride.start is None else ride.start[0].supervisor.mode.name, *result.modes]
+    replayed = tuple(ModeChange(first + k, t[k], modes[k + 1]) for k in range(result.cycles)
+                     if modes[k + 1] != modes[k])
     return WhatIfComparison(ride.path, ride.cycles, largest, original, replayed,
                             config_differences(ride.config, config))
 

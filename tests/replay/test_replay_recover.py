@@ -276,17 +276,63 @@ def test_a_whole_log_checks_every_checkpoint_against_the_replayed_state(ride, tm
     assert first["cycle"] == 2 * EVERY and first["logged"] == first["recomputed"] + 1e-9
 
 
-def test_a_recovered_log_without_a_stretch_from_cycle_0_is_refused_in_one_line(ride, tmp_path):
+def _first_chunk_lost(ride, case, tmp_path) -> Path:
+    """The fixture's ride with its first chunk flipped in the middle or zeroed, recovered."""
     data, chunks, _, _ = ride
-    broken = bytearray(data)
-    first = chunks[0]
-    middle = first.chunk_start_offset + first.chunk_length // 2
-    broken[middle:middle + 20] = bytes(b ^ 0xFF for b in broken[middle:middle + 20])
+    broken, first = bytearray(data), chunks[0]
+    if case == "flipped":
+        middle = first.chunk_start_offset + first.chunk_length // 2
+        broken[middle:middle + 20] = bytes(b ^ 0xFF for b in broken[middle:middle + 20])
+    else:
+        broken[first.chunk_start_offset:first.chunk_start_offset + first.chunk_length] = bytes(first.chunk_length)
     (tmp_path / "broken.mcap").write_bytes(bytes(broken))
     recover(tmp_path / "broken.mcap", tmp_path / "fixed.mcap")
-    done = _replay(tmp_path / "fixed.mcap", "--check")
-    assert done.returncode == 2 and "Traceback" not in done.stderr
-    assert "leaves no readable stretch from cycle 0" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    return tmp_path / "fixed.mcap"
+
+
+@pytest.mark.parametrize("case", ["flipped", "zeroed"])
+def test_a_recovered_log_whose_first_chunk_is_lost_checks_its_stretches_from_their_checkpoints(ride, case,
+                                                                                               tmp_path):
+    fixed = _first_chunk_lost(ride, case, tmp_path)
+    done = _replay(fixed, "--check", "--json")
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    stretches, gaps = result["stretches"], result["gaps"]
+    # one chunk lost: one gap, from the start, and one stretch after it
+    assert len(gaps) == len(stretches) == 1 and gaps[0]["before_sample_ns"] is None
+    assert stretches[0]["first_cycle"] > 0 and stretches[0]["start_ns"] > gaps[0]["after_sample_ns"]
+    # the ride is the stretch after the lost start, from its first checkpoint
+    ride_stretch = stretches[0]
+    first = -(-ride_stretch["first_cycle"] // EVERY) * EVERY
+    assert ride_stretch["checkpoint"] == ride_stretch["from_cycle"] == ride_stretch["checked_from_cycle"] == first
+    assert result["first_cycle"] == first and result["exact"] and result["mismatches"] == 0
+    assert result["cycles"] == ride_stretch["cycles_checked"] == \
+        ride_stretch["first_cycle"] + ride_stretch["cycles"] - first
+    assert all(s["replayed"] and s["exact"] for s in stretches if s["checkpoint"] is not None)
+    text = _replay(fixed, "--check").stdout
+    assert f"{result['cycles']} cycles from cycle {first} (its checkpoint; the log's start is lost) compared" in text
+    assert f"checked exactly from cycle {first} (checkpoint)" in text
+    lines = text.splitlines()
+    listing = lines.index(next(line for line in lines if line.startswith("recovered log: ")))
+    # the gap at the start comes first, before the ride's stretch
+    assert lines[listing + 1].startswith(f"  gap     the start-{gaps[0]['after_sample_ns'] / 1e9:.3f} s (bytes ")
+    assert lines[listing + 2].startswith(f"  stretch {ride_stretch['start_ns'] / 1e9:.3f} s-")
+    # a what-if replays the same stretch, and says from where
+    whatif = _replay(fixed, "--set", "pitch.omega_n=6", "--json")
+    assert whatif.returncode == 0, whatif.stderr
+    w = json.loads(whatif.stdout)
+    assert w["cycles"] == result["cycles"] and w["stretches"][0]["from_cycle"] == first
+    assert all(m["cycle"] >= first for run in w["mode_changes"].values() for m in run)
+    assert f"replayed from cycle {first} (checkpoint)" in _replay(fixed, "--set", "pitch.omega_n=6").stdout
+
+
+def test_a_recovered_log_whose_start_is_lost_and_that_holds_no_checkpoint_is_refused_in_one_line(ride, tmp_path):
+    fixed = _first_chunk_lost(ride, "flipped", tmp_path)
+    rewrite(fixed, tmp_path / "old.mcap", drop_topic=lf.TOPIC_CHECKPOINT)  # as a log recorded before checkpoints
+    done = _replay(tmp_path / "old.mcap", "--check")
+    assert done.returncode == 2 and "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert "leaves no readable stretch from cycle 0" in done.stderr
+    assert "no later stretch holds a checkpoint (/htv/checkpoint; a log recorded before them has none)" in done.stderr
 
 
 def test_a_later_stretch_missing_a_message_is_left_unchecked_with_the_reason_and_the_rest_still_checked(ride,
