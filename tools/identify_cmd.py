@@ -5,7 +5,9 @@ channel's constant (friction/bias) term from a log recorded with ``htv ride --ex
 (replay.offline.identify.identify_log; docs/identification.md), over the excitation's window or
 ``--window T0 T1``, and prints them with their 95 % intervals, whether each is
 identified, and the fit quality (R², residual).  On a recovered log with gaps (``htv log
-recover``) it uses the data before the first gap and says where that ends (``data_ends``).  ``--figure FIT.png`` writes the fit
+recover``) it uses the data before the first gap — or, when the log's start is lost, from
+the first checkpoint after it (ride time still from cycle 0) — and says where that
+starts and ends (``data_ends``).  ``--figure FIT.png`` writes the fit
 figure; ``--json`` prints one object.  ``--what-if --set KEY=VALUE`` (repeatable) or
 ``--filter`` rides the full simulator closed loop on the identified plant twice — with
 the logged configuration and with the changed one — and prints both rides' metrics

@@ -303,7 +303,7 @@ BOUND_SHARE = 0.01
 class TuneResult:
     """The ``problem``, the ``tuned`` configuration, ``before``/``after`` summaries
     (:func:`summarise`), the search's ``generations`` and ``evaluations``; for a
-    recovered log, where its data ends (``data_ends``, :func:`replay.offline.engine.data_ends`)."""
+    recovered log, where its data starts and ends (``data_ends``, :func:`replay.offline.engine.data_ends`)."""
 
     problem: TuneProblem
     tuned: ControllerConfig
