@@ -132,6 +132,10 @@ def _replay_log(task: ReplayTask, show_progress: bool | None) -> dict:
     if config.rate_hz != ride.config.rate_hz:
         raise ConfigError(f"--set rate_hz={config.rate_hz:g} contradicts the log, recorded at {ride.config.rate_hz:g} "
                           "Hz: a replay runs at the rate of its samples")
+    if ride.start is not None and task.report is not None:
+        raise ConfigError(f"--report: ride log {ride.path} replays from its checkpoint at cycle {ride.first_cycle} "
+                          "(its start is lost), where the report's run of the other filter cannot start (the "
+                          "checkpoint holds the logged filter's state only)")
     loaded = time.perf_counter()
     # the report's extra filter runs replay in forked workers while this replay runs
     filter_runs = report.start_filter_runs(ride, config) if task.report is not None else None
@@ -197,7 +201,11 @@ def _stretch_result(ride, stretch, config, checked) -> dict:
             out["why_not"] = (f"a what-if replays the stretch from cycle {ride.first_cycle} only (--check checks "
                               "this one from its checkpoint)")
             return out
-        report = engine.compare(restart, engine.replay(restart, config))
+        try:
+            report = engine.compare(restart, engine.replay(restart, config))
+        except ConfigError as err:  # the changed configuration cannot start from its checkpoint
+            out["why_not"] = str(err)
+            return out
     if report is not None:
         out.update({"replayed": True, "checked_from_cycle": report.first_cycle, "cycles_checked": report.cycles,
                     "exact": report.exact, "mismatches": report.mismatches,

@@ -556,11 +556,12 @@ def _checkpoints(path: str, channel: ChannelMessages | None) -> dict[int, dict]:
         raise LogFormatError(f"ride log {path}: a {lf.TOPIC_CHECKPOINT} message: {err}") from None
 
 
-def _restart_state(ride: LoggedRide, message: dict) -> tuple:
+def _restart_state(ride: LoggedRide, message: dict, config=None, devices=None) -> tuple:
     """The (PipelineState, LoopState) of the checkpoint ``message`` at ``ride``'s first
-    cycle, in the classes of this code's pipeline for the ride's configuration; raises
-    CheckpointMismatch naming what does not fit."""
-    template = ride_pipeline(ride.config, ride.excitation, ride.devices).initial_state(ride.samples[0])
+    cycle, in the classes of this code's pipeline for the ride's configuration (or
+    ``config`` / ``devices``); raises CheckpointMismatch naming what does not fit."""
+    template = ride_pipeline(ride.config if config is None else config, ride.excitation,
+                             ride.devices if devices is None else devices).initial_state(ride.samples[0])
     loop = message.get("loop")
     if not isinstance(loop, dict) or set(loop) != set(cp.LoopState._fields):
         raise cp.CheckpointMismatch(f"the checkpoint's loop fields are not {', '.join(cp.LoopState._fields)}")
@@ -736,7 +737,9 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     commanded.
 
     A ride restarted at a checkpoint (``ride.start``, a stretch of a recovered log)
-    starts from the logged state instead of the initial one.  At every cycle of
+    starts from the logged state instead of the initial one — with another
+    configuration, that state rebuilt in its pipeline's classes (ConfigError, one line,
+    where they differ, e.g. another filter kind).  At every cycle of
     ``ride.checkpoints`` the state the cycle starts from is kept
     (:attr:`ReplayResult.states`), for :func:`compare`."""
     config = ride.config if config is None else config
@@ -752,6 +755,13 @@ def replay(ride: LoggedRide, config=None, devices=None, show_progress: bool | No
     events: dict[int, list[Event]] = {}
     output, advance = pipeline.output, pipeline.advance
     state, loop = ride.start if ride.start is not None else (pipeline.initial_state(samples[0]), None)
+    if ride.start is not None and open_loop:
+        try:
+            state, loop = _restart_state(ride, ride.checkpoints[0], config, devices)
+        except cp.CheckpointMismatch as err:
+            raise ConfigError(f"ride log {ride.path}: this replay starts at the checkpoint of cycle "
+                              f"{ride.first_cycle}, whose state the changed configuration's pipeline does not "
+                              f"hold: {err}") from None
     with_logged_motion = _logged_motion_setter(state)
     previous_seq = previous_seq_at_start = None if loop is None else loop.previous_seq
     states, kept = {}, ride.checkpoints

@@ -326,6 +326,17 @@ def test_a_recovered_log_whose_first_chunk_is_lost_checks_its_stretches_from_the
     assert f"replayed from cycle {first} (checkpoint)" in _replay(fixed, "--set", "pitch.omega_n=6").stdout
 
 
+def test_a_ride_from_a_checkpoint_refuses_in_one_line_what_its_checkpoint_cannot_start(ride, tmp_path):
+    fixed = _first_chunk_lost(ride, "zeroed", tmp_path)
+    for args, words in ((("--filter", "lpf"), "whose state the changed configuration's pipeline does not hold: "
+                                              "the checkpoint's fields of controller.estimator"),
+                        (("--report", tmp_path / "report"), "--report: ride log ")):
+        done = _replay(fixed, *args)
+        assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1 and words in done.stderr
+    assert not any((tmp_path / "report").iterdir())  # made writable beforehand (tools.paths), left empty
+
+
 def test_a_recovered_log_whose_start_is_lost_and_that_holds_no_checkpoint_is_refused_in_one_line(ride, tmp_path):
     fixed = _first_chunk_lost(ride, "flipped", tmp_path)
     rewrite(fixed, tmp_path / "old.mcap", drop_topic=lf.TOPIC_CHECKPOINT)  # as a log recorded before checkpoints
