@@ -43,7 +43,7 @@ REPLAYED_TOPICS: tuple[str, ...] = (lf.TOPIC_MEASUREMENTS, lf.TOPIC_ESTIMATE, lf
 #: metadata records of a what-if file: the two configurations ({"json", "toml"}) and the run
 META_ORIGINAL_CONFIG = "htv.whatif.original_config"
 META_REPLAYED_CONFIG = "htv.whatif.replayed_config"
-META_WHATIF = "htv.whatif"            # source (path), settings (JSON list), cycles
+META_WHATIF = "htv.whatif"            # source (path), settings (JSON list), cycles, first_cycle (absent in older ones)
 #: the commands compared by :func:`compare_commands`: torques [N·m] and the duties handed to the HAL [1]
 COMPARED_FIELDS: tuple[str, ...] = ("c_theta", "c_delta", "duty_left", "duty_right")
 #: the FIELDS prefix of each per-cycle channel ("" = a field of /htv/command)
@@ -229,7 +229,8 @@ def write_whatif(log: RideLog, ride: LoggedRide, result: ReplayResult, config, p
             replayed_ids[topic] = writer.register_channel(REPLAYED_PREFIX + topic, lf.MESSAGE_ENCODING,
                                                           schema(spec.schema_name, lf.SCHEMA_ENCODING,
                                                                  spec.schema_bytes()))
-        sequence = dict.fromkeys(REPLAYED_TOPICS, 0)
+        # per-cycle channels: sequence = cycle since the log's start, also for a ride from a later checkpoint
+        sequence = {topic: ride.first_cycle if topic in _TOPIC_OF_PREFIX.values() else 0 for topic in REPLAYED_TOPICS}
         written = 0
         pending = _replayed_messages(result)
         next_replayed = next(pending, None)
@@ -259,7 +260,7 @@ def write_whatif(log: RideLog, ride: LoggedRide, result: ReplayResult, config, p
         writer.add_metadata(META_ORIGINAL_CONFIG, _config_record(ride.config))
         writer.add_metadata(META_REPLAYED_CONFIG, _config_record(config))
         writer.add_metadata(META_WHATIF, {"source": str(log.path), "settings": json.dumps(list(settings)),
-                                          "cycles": str(result.cycles)})
+                                          "cycles": str(result.cycles), "first_cycle": str(ride.first_cycle)})
         writer.finish()
         f.flush()
         os.fsync(f.fileno())
@@ -271,7 +272,8 @@ def summarize_whatif(path) -> dict | None:
     """What is in the what-if output ``path``, in one dict (``htv inspect`` prints it), or
     None when ``path`` is not one (no :data:`META_WHATIF` record): ``kind`` "what-if",
     ``path``, ``source`` (the replayed log), ``settings`` (the ``--set``/``--filter``
-    assignments), ``cycles`` [1], ``changed`` {dotted config key: [original, replayed]},
+    assignments), ``cycles`` [1], ``first_cycle`` (the cycle the replay starts at: 0, or a
+    recovered log's checkpoint after its lost start; 0 for outputs without it), ``changed`` {dotted config key: [original, replayed]},
     ``format_version`` and ``software`` of the source, ``duration_s`` (last minus first log
     time [s]), ``channels`` {topic: messages} and ``schemas`` (their number).  Raises
     :class:`~htv_ctrl.errors.LogFormatError` for a file that cannot be read."""
@@ -296,13 +298,13 @@ def summarize_whatif(path) -> dict | None:
         configs = [ControllerConfig.from_dict(json.loads(metadata[name]["json"]), legacy=True)
                    for name in (META_ORIGINAL_CONFIG, META_REPLAYED_CONFIG)]
         settings = json.loads(run["settings"])
-        cycles = int(run["cycles"])
+        cycles, first_cycle = int(run["cycles"]), int(run.get("first_cycle", 0))
     except (KeyError, ValueError, ConfigError) as err:
         raise LogFormatError(f"what-if output {path} has a malformed metadata record: {err}") from None
     stats = summary.statistics
     fmt = metadata.get(lf.META_FORMAT, {})
     return {"kind": "what-if", "path": str(path), "source": run.get("source", ""), "settings": settings,
-            "cycles": cycles,
+            "cycles": cycles, "first_cycle": first_cycle,
             "changed": {key: list(pair) for key, pair in config_differences(*configs).items()},
             "format_version": fmt.get("format_version"), "software": {"htv": fmt.get("htv", "unknown"),
                                                                       "git": fmt.get("git", "")},

@@ -324,6 +324,14 @@ def test_a_recovered_log_whose_first_chunk_is_lost_checks_its_stretches_from_the
     assert w["cycles"] == result["cycles"] and w["stretches"][0]["from_cycle"] == first
     assert all(m["cycle"] >= first for run in w["mode_changes"].values() for m in run)
     assert f"replayed from cycle {first} (checkpoint)" in _replay(fixed, "--set", "pitch.omega_n=6").stdout
+    out = tmp_path / "whatif.mcap"
+    assert _replay(fixed, "--set", "pitch.omega_n=6", "--out", out).returncode == 0
+    with open(out, "rb") as f:
+        sequences = [m.sequence for _, c, m in make_reader(f).iter_messages(topics=["/replayed" + lf.TOPIC_COMMAND])]
+    assert sequences == list(range(first, first + result["cycles"]))  # the log's cycle numbers
+    inspected = subprocess.run([sys.executable, "-m", "tools.cli", "inspect", out, "--json"], capture_output=True,
+                               text=True, cwd=REPO)
+    assert json.loads(inspected.stdout)["first_cycle"] == first
 
 
 def test_a_ride_from_a_checkpoint_refuses_in_one_line_what_its_checkpoint_cannot_start(ride, tmp_path):
