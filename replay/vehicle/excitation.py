@@ -13,7 +13,6 @@ from dataclasses import asdict, dataclass, field
 from typing import ClassVar
 
 import numpy as np
-import scipy.signal
 
 from htv_ctrl import configio
 from htv_ctrl.config import ControllerConfig
@@ -92,6 +91,8 @@ class Excitation:
             envelope = 0.5 - 0.5 * np.cos(np.pi * ramp)
         else:
             envelope = active.astype(float)
+        import scipy.signal  # here: scipy.signal takes 0.85 s to import, and every ride imports this module
+
         sos = scipy.signal.butter(2, self.band_hz, btype="bandpass", fs=rate_hz, output="sos")
         rng = np.random.default_rng(self.seed)
         out = []

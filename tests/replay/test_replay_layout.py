@@ -75,3 +75,15 @@ def test_the_checker_sees_an_upward_import_inside_a_function(tmp_path):
     source.write_text("def f():\n    from replay.offline.engine import load_ride\n")
     assert imported_modules(source) == {"replay.offline.engine"}
     assert RANK[part("replay.offline.engine")] > RANK[part("replay.vehicle.pipeline")]
+
+
+def test_a_ride_and_a_plain_replay_do_not_import_scipy_signal():
+    """scipy.signal takes most of a second to import; only an excited ride (the excitation's
+    filter) and identification need it, so riding and replaying a plain log start without it."""
+    import subprocess
+    import sys
+
+    probe = ("import sys, replay.vehicle.excitation, replay.offline.engine, tools.ride_cmd, tools.replay_cmd; "
+             "print('scipy.signal' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"
