@@ -41,14 +41,16 @@ _COMMAND = DATABASE.get_message_by_name("COMMAND")
 _HEARTBEAT = DATABASE.get_message_by_name("HEARTBEAT")
 _SAMPLE_ADC = DATABASE.get_message_by_name("SAMPLE_ADC")
 _SAMPLE_TIME = DATABASE.get_message_by_name("SAMPLE_TIME")
+_SAMPLE_WHEELS = DATABASE.get_message_by_name("SAMPLE_WHEELS")
 
 ARM_ID = _ARM.frame_id
 COMMAND_ID = _COMMAND.frame_id
 HEARTBEAT_ID = _HEARTBEAT.frame_id
 SAMPLE_ADC_ID = _SAMPLE_ADC.frame_id
 SAMPLE_TIME_ID = _SAMPLE_TIME.frame_id
-#: Identifiers of the frames the microcontroller sends (up).
-SAMPLE_IDS = (SAMPLE_ADC_ID, SAMPLE_TIME_ID)
+SAMPLE_WHEELS_ID = _SAMPLE_WHEELS.frame_id
+#: Identifiers of the frames the microcontroller sends (up); SAMPLE_WHEELS only with encoders.
+SAMPLE_IDS = (SAMPLE_WHEELS_ID, SAMPLE_ADC_ID, SAMPLE_TIME_ID)
 
 #: SAMPLE_TIME's 5-bit Status signal carries Status 0x01-0x10; FALLBACK and
 #: FALLBACK_DONE travel in their own one-bit signals (bits 62, 63: reserved before them)
@@ -105,7 +107,9 @@ def _decode(message, frame: can.Message) -> dict:
 
 def encode(message: Sample | HostMessage) -> list[can.Message]:
     """The CAN frames carrying ``message``: two for a :class:`Sample` (SAMPLE_ADC then
-    SAMPLE_TIME), one for each host message.
+    SAMPLE_TIME), three with its wheel encoder counters (SAMPLE_WHEELS first: a vehicle
+    with encoders; ``wheel_left``/``wheel_right`` -1 = not measured sends none), one for
+    each host message.
 
     Duties are quantised to the DBC's 0.01 % step; ``Sample.t_ns`` must be a whole
     number of microseconds (the wire carries µs); ``Sample.battery`` -1 (absent) is
@@ -118,7 +122,10 @@ def encode(message: Sample | HostMessage) -> list[can.Message]:
             raise CanFrameError(f"Sample.t_ns = {message.t_ns} is not a whole number of "
                                 "microseconds (SAMPLE_TIME carries µs)")
         absent = message.battery == -1
-        return [
+        wheels = [] if message.wheel_left == -1 and message.wheel_right == -1 else [
+            _frame(_SAMPLE_WHEELS, {"Seq": message.seq, "WheelLeft": message.wheel_left,
+                                    "WheelRight": message.wheel_right})]
+        return wheels + [
             _frame(_SAMPLE_ADC, {"Seq": message.seq, "Gyro": message.gyro,
                                  "Tilt": message.tilt, "Pot": message.pot,
                                  "Battery": 0 if absent else message.battery}),
@@ -171,12 +178,17 @@ class CanSampleAssembler:
     """Pairs SAMPLE_ADC and SAMPLE_TIME frames into :class:`Sample` values, in order.
 
     The two halves of a sample are sent back to back and share ``Seq``; either may
-    come first.  Counts into ``stats`` (a :class:`~htv_hw.hal.LinkStats`):
+    come first.  A vehicle with wheel encoders sends a SAMPLE_WHEELS frame of the same
+    ``Seq`` before them (its lower identifier wins arbitration): it is held until its
+    sample completes and gives its ``wheel_left``/``wheel_right`` (-1 without one).
+    Counts into ``stats`` (a :class:`~htv_hw.hal.LinkStats`):
 
-    - ``frames_ok``: sample frames used in a delivered sample (two per sample);
+    - ``frames_ok``: sample frames used in a delivered sample (two per sample, three
+      with SAMPLE_WHEELS);
     - ``frames_bad``: sample frames discarded — undecodable (wrong length, remote),
       a signal outside its DBC range, an orphan half (its partner never followed),
-      or a repeated half with different data;
+      or a repeated half with different data, or a SAMPLE_WHEELS whose sample does
+      not follow it;
     - ``frames_lost``, ``duplicates``, ``late``, ``restarts``: the delivered samples'
       sequence numbers by the rule of :mod:`htv_hw.sequence` (a restarted counter is a
       restart, not ~65 000 lost samples).  Every assembled sample is delivered, a
@@ -191,12 +203,13 @@ class CanSampleAssembler:
     def __init__(self, stats: LinkStats | None = None) -> None:
         self.stats = stats if stats is not None else LinkStats()
         self._pending: _Half | None = None
+        self._wheels: _Half | None = None    # a SAMPLE_WHEELS waiting for its sample
         self._sequence = SequenceTracker(self.stats)
 
     @property
     def pending(self) -> int:
-        """Number of halves (0 or 1) held while waiting for their partner."""
-        return 0 if self._pending is None else 1
+        """Number of sample frames (0 to 2) held while waiting for the rest of their sample."""
+        return (self._pending is not None) + (self._wheels is not None)
 
     def feed(self, frame: can.Message) -> Sample | None:
         """Take one received frame; return the sample it completes, if any."""
@@ -204,13 +217,19 @@ class CanSampleAssembler:
         if frame.is_extended_id or frame.is_error_frame or frame_id not in SAMPLE_IDS:
             return None
         stats = self.stats
+        message = (_SAMPLE_ADC if frame_id == SAMPLE_ADC_ID else
+                   _SAMPLE_TIME if frame_id == SAMPLE_TIME_ID else _SAMPLE_WHEELS)
         try:
-            values = _decode(_SAMPLE_ADC if frame_id == SAMPLE_ADC_ID else _SAMPLE_TIME,
-                             frame)
+            values = _decode(message, frame)
         except CanFrameError:
             stats.frames_bad += 1
             return None
         half = _Half(frame_id, values["Seq"], values, bytes(frame.data))
+        if frame_id == SAMPLE_WHEELS_ID:
+            if self._wheels is not None:     # the earlier one's sample never came
+                stats.frames_bad += 1
+            self._wheels = half
+            return None
         pending = self._pending
         if pending is None:
             self._pending = half
@@ -235,11 +254,18 @@ class CanSampleAssembler:
         seq = adc["Seq"]
         self._sequence.step(seq)
         self.stats.frames_ok += 2
+        wheels, self._wheels = self._wheels, None
+        left = right = -1
+        if wheels is not None and wheels.seq == seq:
+            self.stats.frames_ok += 1
+            left, right = wheels.values["WheelLeft"], wheels.values["WheelRight"]
+        elif wheels is not None:             # counters of another sample
+            self.stats.frames_bad += 1
         return Sample(t_ns=time_["TimestampUs"] * _NS_PER_US, seq=seq, gyro=adc["Gyro"],
                       tilt=adc["Tilt"], pot=adc["Pot"],
                       battery=-1 if time_["BatteryAbsent"] else adc["Battery"],
                       status=time_["Status"] | _FALLBACK * time_["Fallback"]
-                      | _FALLBACK_DONE * time_["FallbackDone"])
+                      | _FALLBACK_DONE * time_["FallbackDone"], wheel_left=left, wheel_right=right)
 
 
 def frame_bits(data_bytes: int, worst_case: bool = True) -> int:
@@ -256,11 +282,12 @@ def frame_bits(data_bytes: int, worst_case: bool = True) -> int:
 
 def bus_load(rate_hz: float, bitrate: float, worst_case: bool = True) -> float:
     """Fraction of a ``bitrate`` [bit/s] bus taken by one control cycle per sample
-    period at ``rate_hz`` [Hz]: SAMPLE_ADC + SAMPLE_TIME up and one COMMAND down."""
+    period at ``rate_hz`` [Hz]: SAMPLE_WHEELS + SAMPLE_ADC + SAMPLE_TIME up (a vehicle with
+    encoders; the most it sends) and one COMMAND down."""
     if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(bitrate)
             and bitrate > 0):
         raise ConfigError(f"CAN rate {rate_hz!r} Hz and bitrate {bitrate!r} bit/s must be "
                           "finite and > 0")
     cycle_bits = sum(frame_bits(m.length, worst_case)
-                     for m in (_SAMPLE_ADC, _SAMPLE_TIME, _COMMAND))
+                     for m in (_SAMPLE_WHEELS, _SAMPLE_ADC, _SAMPLE_TIME, _COMMAND))
     return rate_hz * cycle_bits / bitrate

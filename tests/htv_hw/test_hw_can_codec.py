@@ -13,7 +13,7 @@ from htv_ctrl.errors import ConfigError, TransportError
 from htv_hw.hal import LinkStats, PwmCommand, Sample, Status
 from htv_hw.transport import can_codec
 from htv_hw.transport.can_codec import (ARM_ID, COMMAND_ID, DATABASE, HEARTBEAT_ID,
-                                        SAMPLE_ADC_ID, SAMPLE_TIME_ID, CanFrameError,
+                                        SAMPLE_ADC_ID, SAMPLE_TIME_ID, SAMPLE_WHEELS_ID, CanFrameError,
                                         CanSampleAssembler, bus_load, decode_host_message,
                                         encode, frame_bits)
 from htv_hw.transport.messages import ArmRequest, Heartbeat
@@ -40,8 +40,8 @@ def test_dbc_ships_in_the_package_and_is_the_one_loaded():
 
 
 def test_safety_frames_win_arbitration_over_samples():
-    ids = [ARM_ID, COMMAND_ID, HEARTBEAT_ID, SAMPLE_ADC_ID, SAMPLE_TIME_ID]
-    assert ids == sorted(ids) and len(set(ids)) == 5
+    ids = [ARM_ID, COMMAND_ID, HEARTBEAT_ID, SAMPLE_WHEELS_ID, SAMPLE_ADC_ID, SAMPLE_TIME_ID]
+    assert ids == sorted(ids) and len(set(ids)) == 6
     assert all(m.frame_id <= 0x7FF and not m.is_extended_frame for m in DATABASE.messages)
 
 
@@ -348,8 +348,35 @@ def test_faulty_channel_delivers_exactly_the_intact_samples(first_seq, faults):
 def test_frame_bits_and_bus_load():
     assert frame_bits(8, worst_case=False) == 111 and frame_bits(8) == 135
     assert frame_bits(7) == 125 and frame_bits(0) == 55
-    assert bus_load(1000, 500_000) == pytest.approx(0.79)
-    assert bus_load(1000, 1_000_000, worst_case=False) == pytest.approx(0.325)
-    assert bus_load(200, 500_000) == pytest.approx(0.158)
+    assert frame_bits(6) == 115 and frame_bits(6, worst_case=False) == 95
+    # SAMPLE_WHEELS (6) + SAMPLE_ADC (8) + SAMPLE_TIME (8) up, COMMAND (7) down: 510 bits worst case
+    assert bus_load(1000, 500_000) == pytest.approx(1.02)
+    assert bus_load(1000, 1_000_000, worst_case=False) == pytest.approx(0.42)
+    assert bus_load(200, 500_000) == pytest.approx(0.204)
     with pytest.raises(ConfigError):
         bus_load(0, 500_000)
+
+
+def test_a_sample_with_encoder_counters_travels_in_three_frames_and_comes_back_whole():
+    sample = Sample(15_000_000, 3, 512, 511, 510, 873, 0, wheel_left=65535, wheel_right=7)
+    frames = encode(sample)
+    assert [f.arbitration_id for f in frames] == [SAMPLE_WHEELS_ID, SAMPLE_ADC_ID, SAMPLE_TIME_ID]
+    stats = LinkStats()
+    assembler = CanSampleAssembler(stats)
+    got = [assembler.feed(f) for f in frames]
+    assert got[:2] == [None, None] and got[2] == sample
+    assert stats.frames_ok == 3 and stats.frames_bad == 0 and assembler.pending == 0
+
+
+def test_a_sample_without_encoders_has_none_and_a_stray_counter_frame_is_bad():
+    plain = Sample(5_000_000, 1, 512, 511, 510, 873, 0)
+    assert [f.arbitration_id for f in encode(plain)] == [SAMPLE_ADC_ID, SAMPLE_TIME_ID]
+    stats = LinkStats()
+    assembler = CanSampleAssembler(stats)
+    stray = encode(plain._replace(seq=9, wheel_left=1, wheel_right=2))[0]   # counters of sample 9
+    assert assembler.feed(stray) is None and assembler.pending == 1
+    got = [assembler.feed(f) for f in encode(plain)]
+    assert got[1] == plain and got[1].wheel_left == -1 and got[1].wheel_right == -1
+    assert stats.frames_ok == 2 and stats.frames_bad == 1 and assembler.pending == 0
+    with pytest.raises(CanFrameError):                                       # one counter alone does not fit
+        encode(plain._replace(wheel_left=5))

@@ -45,6 +45,10 @@ FRAMES = {
         "Seq": SEQ, "DutyLeft": {**DUTY, "start": 16}, "DutyRight": {**DUTY, "start": 32},
         "Brake": {**FLAG, "start": 48, "choices": {0: "coast", 1: "brake"}}}),
     "HEARTBEAT": (0x012, 2, "HOST", None, "Event", {"Seq": SEQ}),
+    "SAMPLE_WHEELS": (0x01F, 6, "MCU", CYCLE_MS, "Cyclic", {
+        "Seq": SEQ,
+        "WheelLeft": {**SEQ, "start": 16},
+        "WheelRight": {**SEQ, "start": 32}}),
     "SAMPLE_ADC": (0x020, 8, "MCU", CYCLE_MS, "Cyclic", {
         "Seq": SEQ, "Gyro": {**ADC, "start": 16}, "Tilt": {**ADC, "start": 28}, "Pot": {**ADC, "start": 40},
         "Battery": {**ADC, "start": 52}}),

@@ -258,9 +258,9 @@ def test_channel_is_split_at_the_first_colon_only():
 
 def test_rate_the_bus_cannot_carry_is_a_config_error():
     with pytest.raises(ConfigError, match="% of a 500000 bit/s"):
-        open_hal("can:virtual:htv-test-load", rate_hz=1300.0)
+        open_hal("can:virtual:htv-test-load", rate_hz=1000.0)   # 102 % with the encoder frame
     with open_hal("can:virtual:htv-test-load", rate_hz=1000.0, bitrate=1_000_000) as hal:
-        assert hal.bus_load == pytest.approx(0.395)
+        assert hal.bus_load == pytest.approx(0.51)
     for bad in ({"rate_hz": 0.0}, {"bitrate": -1}, {"rate_hz": float("nan")}):
         with pytest.raises(ConfigError):
             open_hal("can:virtual:htv-test-load", **bad)

@@ -13,7 +13,7 @@ import pytest
 from cli_runner import htv
 from htv_hw.emulator import McuEmulator
 from htv_hw.sim.vehicle import SimVehicle
-from htv_hw.transport.can_codec import SAMPLE_IDS
+from htv_hw.transport.can_codec import SAMPLE_IDS, SAMPLE_WHEELS_ID
 from htv_hw.transport.can_hal import CanDeviceLink
 from tools.cli import main
 
@@ -104,3 +104,22 @@ def test_can_log_refusals_are_one_line_with_status_2(tmp_path):
         proc = htv("ride", "--duration", "1", *args)
         assert proc.returncode == 2, (args, proc.stderr)
         assert proc.stderr.count("\n") == 1 and all(n in proc.stderr for n in named), proc.stderr
+
+
+def test_a_can_ride_carries_the_wheel_encoders_and_the_supervisor_uses_them(tmp_path, capsys):
+    """The simulated vehicle has encoders: over CAN their counters come in SAMPLE_WHEELS
+    frames, reach the log's /htv/sample, and give the supervisor its speed."""
+    import replay
+
+    status, summary, seen = live_ride(capsys, tmp_path / "ride.log")
+    assert status == 0 or summary["stop"] == "cut", summary
+    wheels = [f for f in seen if f.arbitration_id == SAMPLE_WHEELS_ID]
+    assert wheels and len(wheels) >= summary["cycles"] - 2
+    main(["ride", "--duration", "2", "--backend", f"can:player:{tmp_path / 'ride.log'}", "--out",
+          str(tmp_path / "played.mcap"), "--json"])
+    capsys.readouterr()
+    ride = replay.load(tmp_path / "played.mcap", topics=["/htv/sample", "/htv/measurements"])
+    samples, readings = ride["/htv/sample"], ride["/htv/measurements"]
+    assert (samples["wheel_left"] >= 0).all() and (samples["wheel_right"] >= 0).all()
+    # from the second sample on, each wheel's speed is measured (the first has no predecessor)
+    assert (readings["wheel_left.flags"][1:] == 0).all() and (readings["wheel_right.flags"][1:] == 0).all()
