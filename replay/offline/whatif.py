@@ -32,6 +32,7 @@ from htv_ctrl.errors import ConfigError
 from replay import format as lf
 from replay.offline.engine import COMMAND_FIELDS, FIELDS, LoggedRide, ReplayResult, largest_abs_diff
 from replay.log.reader import RideLog
+from replay.vehicle.checkpoint import leaves
 
 #: topic prefix of the source log's channels in a what-if file
 ORIGINAL_PREFIX = "/original"
@@ -65,16 +66,7 @@ def assignments(settings: list[str], filter_kind: str | None = None) -> list[str
 
 def config_differences(original, replayed) -> dict[str, tuple]:
     """{dotted key: (original value, replayed value)} where two ControllerConfigs differ."""
-    def flat(node: dict, prefix: str = "") -> dict:
-        out = {}
-        for key, value in node.items():
-            if isinstance(value, dict):
-                out.update(flat(value, f"{prefix}{key}."))
-            else:
-                out[prefix + key] = value
-        return out
-
-    a, b = flat(original.to_dict()), flat(replayed.to_dict())
+    a, b = leaves(original.to_dict()), leaves(replayed.to_dict())
     return {key: (a.get(key), b.get(key)) for key in sorted(a.keys() | b.keys()) if a.get(key) != b.get(key)}
 
 

@@ -41,13 +41,18 @@ def test_identify_on_a_recovered_log_uses_the_data_before_the_gap_and_says_where
                     f"{ends['data_ends_s']:.3f} s (recovered log; gap {ends['gaps'][0][0]:.3f} s-the end)")
 
 
-def test_tune_on_a_recovered_log_says_where_the_data_ends(recovered, tmp_path):
-    path, _ = recovered
+def tune_report(path, tmp_path) -> tuple:
+    """A short ``htv tune`` of ``path`` with a report: (the run, tune.json, its data_ends text)."""
     done = htv("tune", path, "--out", tmp_path / "tuned.toml", "--maxiter", "2", "--popsize", "4",
                "--report", tmp_path / "report")
     assert done.returncode == 0, done.stderr
     doc = json.loads((tmp_path / "report" / "tune.json").read_text())
-    text = doc["data_ends"]["text"]
+    return done, doc, doc["data_ends"]["text"]
+
+
+def test_tune_on_a_recovered_log_says_where_the_data_ends(recovered, tmp_path):
+    path, _ = recovered
+    done, doc, text = tune_report(path, tmp_path)
     assert text.startswith("data ends at ") and f"  {text}" in done.stdout.splitlines()
     assert text in (tmp_path / "report" / "tune.md").read_text()
     # the window holds the cycles from 8 s to where the data ends, the cycle at either end in or out
@@ -122,10 +127,6 @@ def test_identify_on_a_log_whose_start_is_lost_uses_the_data_from_its_first_chec
 
 def test_tune_on_a_log_whose_start_is_lost_says_where_its_data_starts(start_lost, tmp_path):
     path, _ = start_lost
-    done = htv("tune", path, "--out", tmp_path / "tuned.toml", "--maxiter", "2", "--popsize", "4",
-               "--report", tmp_path / "report")
-    assert done.returncode == 0, done.stderr
-    doc = json.loads((tmp_path / "report" / "tune.json").read_text())
-    text = doc["data_ends"]["text"]
+    done, doc, text = tune_report(path, tmp_path)
     assert text.startswith("data starts at ") and f"  {text}" in done.stdout.splitlines()
     assert abs(doc["window_steps"] - 22.0 * 200.0) < 2.0  # the excitation's 8-30 s, all of it after the gap
